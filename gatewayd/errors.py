@@ -1,0 +1,77 @@
+"""Every error gatewayd raises, in one tree.
+
+    GatewayError
+    ├── ConfigError            the map is invalid; carries every Problem found (exit 78, EX_CONFIG)
+    ├── TransportError         the link to a bus failed: connect refused, connection lost, port gone
+    │   └── DeviceTimeout      a request got no answer within the timeout
+    ├── DeviceError            the device answered, but with a protocol exception (e.g. Modbus code 2)
+    ├── EncodeError            a value cannot be put on the wire (NaN, out of the encoding's range)
+    └── SegmentError           a shm segment or semaphore cannot be created, opened or used
+        └── PermissionProblem  it exists with an owner or mode this process cannot use
+
+Transport errors and device timeouts mark a device COMM_LOST; device errors mark DEVICE_ERROR.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class GatewayError(Exception):
+    """Base of every error gatewayd raises on purpose."""
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """One mistake in a map, located at the offending YAML value (1-based line and column)."""
+
+    file: str
+    line: int
+    column: int
+    path: str
+    message: str
+    hint: str | None = None
+    warning: bool = False
+
+    def __str__(self) -> str:
+        where = f"{self.file}:{self.line}:{self.column}: "
+        key = f"{self.path}: " if self.path else ""
+        hint = f" ({self.hint})" if self.hint else ""
+        kind = "warning: " if self.warning else ""
+        return f"{where}{kind}{key}{self.message}{hint}"
+
+
+class ConfigError(GatewayError):
+    """The map is invalid. `problems` lists every error found, in file order."""
+
+    def __init__(self, problems: list[Problem]) -> None:
+        self.problems = problems
+        super().__init__("\n".join(str(p) for p in problems))
+
+
+class TransportError(GatewayError):
+    """The link to a bus failed; the device is COMM_LOST until it reconnects."""
+
+
+class DeviceTimeout(TransportError):
+    """A request got no answer in time."""
+
+
+class DeviceError(GatewayError):
+    """The device answered with a protocol exception; `code` is the protocol's exception code."""
+
+    def __init__(self, message: str, code: int | None = None) -> None:
+        self.code = code
+        super().__init__(message)
+
+
+class EncodeError(GatewayError):
+    """A command value cannot be encoded for the wire (NaN, infinite, or out of the encoding's range)."""
+
+
+class SegmentError(GatewayError):
+    """A segment or its semaphore cannot be created, opened or used."""
+
+
+class PermissionProblem(SegmentError):
+    """A segment exists with an owner or mode this process cannot use; the message says what to do."""

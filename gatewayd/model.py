@@ -1,0 +1,394 @@
+"""The device map as typed, immutable objects: buses, devices, segments, fields and their C types.
+
+Everything downstream of `gatewayd.config` sees only these classes: no dicts, no string keys. The module
+does no IO and imports only the standard library.
+
+Wire addressing is Modbus's zero-based protocol address (the number in the PDU), never the 1-based "register
+number" or the 4xxxx notation that device manuals often use.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Union
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# C / IEC 61131-3 types
+
+
+class Prim(enum.Enum):
+    """An IEC 61131-3 elementary type as ROBIN maps it to C (see docs/segments.md)."""
+
+    BOOL = "BOOL"
+    BYTE = "BYTE"
+    SINT = "SINT"
+    USINT = "USINT"
+    INT = "INT"
+    UINT = "UINT"
+    DINT = "DINT"
+    UDINT = "UDINT"
+    LINT = "LINT"
+    ULINT = "ULINT"
+    REAL = "REAL"
+    LREAL = "LREAL"
+    CHAR = "CHAR"
+
+    @property
+    def c_type(self) -> str:
+        return _PRIM_C[self][0]
+
+    @property
+    def size(self) -> int:
+        return _PRIM_C[self][1]
+
+    @property
+    def struct_char(self) -> str:
+        """The `struct` module format character (native size, no alignment of its own)."""
+        return _PRIM_C[self][2]
+
+    @property
+    def is_float(self) -> bool:
+        return self in (Prim.REAL, Prim.LREAL)
+
+    @property
+    def is_signed(self) -> bool:
+        return self.c_type.startswith("int") or self.is_float
+
+    @property
+    def int_range(self) -> tuple[int, int]:
+        """Inclusive range of an integer type (BOOL is 0..1); floats have none and raise ValueError."""
+        if self.is_float:
+            raise ValueError(f"{self.value} is not an integer type")
+        if self is Prim.BOOL:
+            return 0, 1
+        bits = self.size * 8
+        if self.is_signed:
+            return -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+        return 0, (1 << bits) - 1
+
+
+_PRIM_C: dict[Prim, tuple[str, int, str]] = {
+    Prim.BOOL: ("uint8_t", 1, "B"),
+    Prim.BYTE: ("int8_t", 1, "b"),
+    Prim.SINT: ("int8_t", 1, "b"),
+    Prim.USINT: ("uint8_t", 1, "B"),
+    Prim.INT: ("int16_t", 2, "h"),
+    Prim.UINT: ("uint16_t", 2, "H"),
+    Prim.DINT: ("int32_t", 4, "i"),
+    Prim.UDINT: ("uint32_t", 4, "I"),
+    Prim.LINT: ("int64_t", 8, "q"),
+    Prim.ULINT: ("uint64_t", 8, "Q"),
+    Prim.REAL: ("float", 4, "f"),
+    Prim.LREAL: ("double", 8, "d"),
+    Prim.CHAR: ("uint8_t", 1, "B"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Scalar:
+    """One elementary value."""
+
+    prim: Prim
+
+
+@dataclass(frozen=True, slots=True)
+class String:
+    """IEC STRING[length]: `char[length + 1]` in C, always NUL-terminated, truncated on write."""
+
+    length: int = 80
+
+
+@dataclass(frozen=True, slots=True)
+class Time:
+    """ROS time/duration: `struct { uint32_t secs; uint32_t nsecs; }`."""
+
+
+@dataclass(frozen=True, slots=True)
+class Array:
+    """IEC `ARRAY[low..high] OF element`: a fixed C array of `high - low + 1` elements."""
+
+    element: CType
+    low: int
+    high: int
+
+    @property
+    def count(self) -> int:
+        return self.high - self.low + 1
+
+
+@dataclass(frozen=True, slots=True)
+class Member:
+    """A member of a named struct type; `source` addresses are relative to the field's start address."""
+
+    name: str
+    type: CType
+    source: Register | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class StructType:
+    """A named struct (an IEC DUT), declared once under `types:` and used by any number of fields.
+
+    `span` is the number of wire units (registers, or bits for bit tables) one instance occupies, so an
+    array of structs reads instance i at `address + i * span`.
+    """
+
+    name: str
+    members: tuple[Member, ...]
+    span: int = 0
+
+
+CType = Union[Scalar, String, Time, Array, StructType]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Wire mapping (Modbus)
+
+
+class Table(enum.Enum):
+    """The four Modbus data tables."""
+
+    COIL = "coil"
+    DISCRETE = "discrete"
+    INPUT = "input"
+    HOLDING = "holding"
+
+    @property
+    def is_bits(self) -> bool:
+        return self in (Table.COIL, Table.DISCRETE)
+
+    @property
+    def writable(self) -> bool:
+        return self in (Table.COIL, Table.HOLDING)
+
+
+class Encoding(enum.Enum):
+    """How a value sits in 16-bit registers (BIT: one bit of a register, or a coil/discrete input)."""
+
+    INT16 = "int16"
+    UINT16 = "uint16"
+    INT32 = "int32"
+    UINT32 = "uint32"
+    INT64 = "int64"
+    UINT64 = "uint64"
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+    STRING = "string"
+    BIT = "bit"
+
+    @property
+    def words(self) -> int:
+        """Registers one value occupies (a STRING's count is the field's `count`; BIT is 1)."""
+        return _ENCODING_WORDS[self]
+
+    @property
+    def is_float(self) -> bool:
+        return self in (Encoding.FLOAT32, Encoding.FLOAT64)
+
+
+_ENCODING_WORDS: dict[Encoding, int] = {
+    Encoding.INT16: 1,
+    Encoding.UINT16: 1,
+    Encoding.INT32: 2,
+    Encoding.UINT32: 2,
+    Encoding.INT64: 4,
+    Encoding.UINT64: 4,
+    Encoding.FLOAT32: 2,
+    Encoding.FLOAT64: 4,
+    Encoding.STRING: 1,
+    Encoding.BIT: 1,
+}
+
+
+class Order(enum.Enum):
+    """Byte order within a register, or word order within a multi-register value."""
+
+    BIG = "big"
+    LITTLE = "little"
+
+
+@dataclass(frozen=True, slots=True)
+class Register:
+    """Where one field (or struct member, relative) lives on the wire.
+
+    `count` is the register count of a STRING (two characters per register, high byte first by default);
+    `bit` selects one bit (0 = least significant) of a register for Encoding.BIT on a register table.
+    Coils and discrete inputs always have Encoding.BIT and no `bit`.
+    """
+
+    table: Table
+    address: int
+    encoding: Encoding
+    byte_order: Order = Order.BIG
+    word_order: Order = Order.BIG
+    count: int = 1
+    bit: int | None = None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Segments, devices, buses
+
+
+class Direction(enum.Enum):
+    """Which way a segment's data flows."""
+
+    TO_ROS = "to_ros"
+    TO_DEVICE = "to_device"
+
+
+class Quality(enum.IntEnum):
+    """How much a segment's content can be trusted; the code is stored in the sidecar (docs/segments.md)."""
+
+    NOT_YET = 0
+    GOOD = 1
+    STALE = 2
+    COMM_LOST = 3
+    DEVICE_ERROR = 4
+
+
+class Result(enum.IntEnum):
+    """What became of the last command (writer sequence) the daemon took from a to_device segment."""
+
+    NONE = 0
+    APPLIED = 1
+    CLAMPED = 2
+    REFUSED = 3
+    DEVICE_ERROR = 4
+
+
+class OnRange(enum.Enum):
+    """What a command outside `min`/`max` (or outside the wire encoding) does: clamp, or refuse the field."""
+
+    CLAMP = "clamp"
+    REFUSE = "refuse"
+
+
+class WriteFc(enum.Enum):
+    """Which Modbus write functions a device accepts (some accept only 15/16)."""
+
+    AUTO = "auto"
+    SINGLE = "single"
+    MULTIPLE = "multiple"
+
+
+# A field value in Python: bool/int/float for scalars, str for STRING, (secs, nsecs) for Time, a tuple for an
+# array, a mapping for a struct.
+Value = Union[bool, int, float, str, tuple["Value", ...], Mapping[str, "Value"]]
+
+
+@dataclass(frozen=True, slots=True)
+class Field:
+    """One member of a segment's struct, with where it is read from and/or written to."""
+
+    name: str
+    type: CType
+    source: Register | None = None
+    target: Register | None = None
+    scale: float = 1.0
+    offset: float = 0.0
+    unit: str | None = None
+    minimum: float | None = None
+    maximum: float | None = None
+    on_range: OnRange = OnRange.CLAMP
+    once: bool = False
+    safe: Value | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Segment:
+    """One ROBIN variable: a shm object and semaphore of this name, holding one C struct of `fields`."""
+
+    name: str
+    direction: Direction
+    fields: tuple[Field, ...]
+    deadman: float | None = None
+    stale_after: float | None = None
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+
+@dataclass(frozen=True, slots=True)
+class Device:
+    """A device on a bus: its unit id, poll period (seconds) and segments."""
+
+    name: str
+    bus: str
+    unit_id: int
+    poll: float
+    segments: tuple[Segment, ...]
+    write_fc: WriteFc = WriteFc.AUTO
+    max_gap: int = 8
+    timeout: float | None = None
+
+    def stale_after(self, segment: Segment) -> float:
+        """A to_ros segment turns STALE after this many seconds without a fresh sample."""
+        return segment.stale_after if segment.stale_after is not None else 3 * self.poll
+
+
+@dataclass(frozen=True, slots=True)
+class ModbusTcpBus:
+    """A Modbus TCP server (one connection, shared by every unit id behind it)."""
+
+    name: str
+    host: str
+    port: int = 502
+    timeout: float = 1.0
+    backoff_min: float = 0.1
+    backoff_max: float = 10.0
+
+    kind = "modbus_tcp"
+
+
+Bus = ModbusTcpBus
+
+
+@dataclass(frozen=True, slots=True)
+class ShmSettings:
+    """Permissions and lock handling shared by every segment."""
+
+    mode: int = 0o660
+    group: str | None = None
+    lock_timeout: float = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class GatewaySettings:
+    """Daemon-wide settings from the map's `gateway:` section."""
+
+    shm: ShmSettings = ShmSettings()
+    control_socket: str = "/run/gatewayd/control.sock"
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """A whole, validated device map."""
+
+    path: Path
+    gateway: GatewaySettings
+    buses: tuple[Bus, ...]
+    devices: tuple[Device, ...]
+    types: tuple[StructType, ...] = ()
+
+    def bus(self, name: str) -> Bus:
+        for b in self.buses:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    def device(self, name: str) -> Device:
+        for d in self.devices:
+            if d.name == name:
+                return d
+        raise KeyError(name)
+
+    def segments(self) -> tuple[tuple[Device, Segment], ...]:
+        """Every segment with the device that owns it, in map order."""
+        return tuple((d, s) for d in self.devices for s in d.segments)
