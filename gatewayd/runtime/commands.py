@@ -1,0 +1,132 @@
+"""What to write to a device from one to_device segment: the command rules, deadman and safe values.
+
+Pure state machine, no IO, time passed in. The rules (docs/segments.md, "Commands"):
+- What the segment holds when the daemon starts is not a command. A field becomes a command when the writer
+  sequence advances, or, for a writer that never advances it (unmodified robin_bridge), when its content
+  changes from what was seen before.
+- Level fields (setpoints, selections) are written when they change, or when the sequence advances and the
+  device does not have that value from us yet; after a reconnect the level values commanded in this run are
+  written again. `once` fields (pulses, handshakes) are written only when their value changes, never replayed.
+- The deadman is armed by the first advance of the writer sequence and fires when the sequence stops
+  advancing for `deadman` seconds: safe values are written and commands are held until it advances again.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from gatewayd.model import Field, Segment, Value
+
+
+class Deadman(enum.Enum):
+    """The deadman's state, shown by `gatewayctl status`."""
+
+    NONE = "none"  # no deadman configured for this segment
+    UNARMED = "unarmed"  # configured, but the writer has not advanced the sequence (yet)
+    ARMED = "armed"
+    FIRED = "fired"
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What one look at the segment asks for.
+
+    `writes` maps field name to the engineering value to write; `seq` is the writer sequence these
+    commands carry (report the outcome against it); `fired` says the deadman fired on this look, in which
+    case `writes` holds the safe values.
+    """
+
+    writes: Mapping[str, Value]
+    seq: int
+    seq_advanced: bool
+    fired: bool = False
+
+
+class CommandTracker:
+    """Tracks one to_device segment across polls and decides which fields to write."""
+
+    def __init__(self, segment: Segment) -> None:
+        self._segment = segment
+        self._fields: tuple[Field, ...] = tuple(f for f in segment.fields if f.target is not None)
+        self._seen: dict[str, Value] = {}
+        self._desired: dict[str, Value] = {}  # level values commanded in this run (for replay)
+        self._seq: int | None = None
+        self._started = False
+        self._armed = False
+        self._fired = False
+        self._last_advance = 0.0
+
+    @property
+    def deadman(self) -> Deadman:
+        if self._segment.deadman is None:
+            return Deadman.NONE
+        if self._fired:
+            return Deadman.FIRED
+        return Deadman.ARMED if self._armed else Deadman.UNARMED
+
+    @property
+    def seq(self) -> int:
+        return self._seq or 0
+
+    def safe_values(self) -> dict[str, Value]:
+        """Every field's safe value, for startup, shutdown, deadman expiry and comm-loss recovery."""
+        return {f.name: f.safe for f in self._fields if f.safe is not None}
+
+    def replay_values(self) -> dict[str, Value]:
+        """Level values commanded in this run, to write again after a reconnect (nothing once it fired)."""
+        return {} if self._fired else dict(self._desired)
+
+    def observe(self, values: Mapping[str, Value], seq: int, now: float) -> Decision:
+        """Look at the segment's content and writer sequence at monotonic time `now`."""
+        if not self._started:
+            self._started = True
+            self._seq = seq
+            self._seen = {f.name: values.get(f.name) for f in self._fields}  # type: ignore[misc]
+            self._last_advance = now
+            return Decision({}, seq, False)
+        advanced = seq != self._seq
+        self._seq = seq
+        if advanced:
+            self._last_advance = now
+            self._armed = self._segment.deadman is not None
+            self._fired = False
+        if self._fire_due(now):
+            self._fired = True
+            self._seen.update({f.name: values.get(f.name) for f in self._fields})  # type: ignore[misc]
+            return Decision(self.safe_values(), seq, advanced, fired=True)
+        if self._fired:
+            # Held at safe values until the writer advances the sequence again.
+            self._seen.update({f.name: values.get(f.name) for f in self._fields})  # type: ignore[misc]
+            return Decision({}, seq, advanced)
+        return Decision(self._changes(values, advanced), seq, advanced)
+
+    def _fire_due(self, now: float) -> bool:
+        deadman = self._segment.deadman
+        return deadman is not None and self._armed and not self._fired and now - self._last_advance > deadman
+
+    def _changes(self, values: Mapping[str, Value], advanced: bool) -> dict[str, Value]:
+        writes: dict[str, Value] = {}
+        for f in self._fields:
+            value = values.get(f.name)
+            if value is None:
+                continue
+            changed = value != self._seen.get(f.name)
+            self._seen[f.name] = value
+            if f.once:
+                if changed:
+                    writes[f.name] = value
+            elif changed or (advanced and self._desired.get(f.name) != value):
+                writes[f.name] = value
+                self._desired[f.name] = value
+        return writes
+
+    def forget(self, name: str) -> None:
+        """A level command was refused: do not replay it after a reconnect."""
+        self._desired.pop(name, None)
+
+    def applied_safe(self, values: Mapping[str, Value]) -> None:
+        """Safe values reached the device: a later equal command must be written again, so drop them."""
+        for name in values:
+            self._desired.pop(name, None)

@@ -1,0 +1,175 @@
+"""The Gateway: the object graph built from one Config — bus links, device tasks — and its reload."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import structlog
+
+from gatewayd import drivers
+from gatewayd.drivers.backoff import Backoff
+from gatewayd.model import Bus, Config, Device, Quality
+from gatewayd.runtime.device import DeviceTask
+from gatewayd.runtime.link import BusLink
+from gatewayd.types import RegisterDriver
+
+log = structlog.get_logger()
+
+DriverFactory = Callable[[Bus], RegisterDriver]
+
+
+@dataclass(frozen=True, slots=True)
+class ReloadReport:
+    """Which devices a reload kept polling, started, restarted and stopped."""
+
+    kept: tuple[str, ...]
+    started: tuple[str, ...]
+    restarted: tuple[str, ...]
+    stopped: tuple[str, ...]
+
+
+class Gateway:
+    """Owns every bus link and device task of one map; the event loop is the only thread touching it."""
+
+    def __init__(self, config: Config, driver_factory: DriverFactory = drivers.create) -> None:
+        self.config = config
+        self._factory = driver_factory
+        self._links: dict[str, BusLink] = {}
+        self._tasks: dict[str, DeviceTask] = {}
+        self._runners: dict[str, asyncio.Task[None]] = {}
+        self.started_at = time.monotonic()
+
+    # -- lifecycle ----------------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Open every segment (failures are recorded, not fatal) and start one task per device."""
+        for device in self.config.devices:
+            self._start_device(device, self.config)
+
+    def _link(self, bus: Bus) -> BusLink:
+        link = self._links.get(bus.name)
+        if link is None or link.bus != bus:
+            link = BusLink(bus, self._factory(bus))
+            self._links[bus.name] = link
+        return link
+
+    def _start_device(self, device: Device, config: Config, old: DeviceTask | None = None) -> None:
+        task = DeviceTask(device, self._link(config.bus(device.bus)), config.gateway.shm)
+        if old is not None:
+            task.adopt(old)
+        task.open_segments()
+        self._tasks[device.name] = task
+        self._runners[device.name] = asyncio.create_task(self._supervise(task), name=f"device:{device.name}")
+
+    async def _supervise(self, task: DeviceTask) -> None:
+        """The device-task boundary: an unexpected error is logged, the device marked, the task restarted."""
+        backoff = Backoff(1.0, 30.0)
+        while True:
+            try:
+                await task.run()
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # the one broad handler: a bug in one device must not stop the others
+                log.exception("device task crashed", device=task.device.name)
+                task.state = Quality.DEVICE_ERROR
+                await asyncio.sleep(backoff.next_delay())
+
+    async def _stop_device(self, name: str, *, safe: bool) -> DeviceTask:
+        runner = self._runners.pop(name)
+        runner.cancel()
+        await asyncio.gather(runner, return_exceptions=True)
+        task = self._tasks.pop(name)
+        if safe:
+            await task.stop()
+        return task
+
+    async def stop(self) -> None:
+        """Safe values out, segments closed (never unlinked), links closed."""
+        for name in list(self._tasks):
+            await self._stop_device(name, safe=True)
+        for link in self._links.values():
+            await link.close()
+        self._links.clear()
+
+    async def reload(self, new: Config) -> ReloadReport:
+        """Swap to a new map: unchanged devices keep polling without a gap; the rest restart or stop."""
+        old = self.config
+        kept: list[str] = []
+        started: list[str] = []
+        restarted: list[str] = []
+        stopped: list[str] = []
+        before = list(self._links.values())
+        new_names = {d.name for d in new.devices}
+        for name in list(self._tasks):
+            if name not in new_names:
+                await self._stop_device(name, safe=True)
+                stopped.append(name)
+        for device in new.devices:
+            prev = self._tasks.get(device.name)
+            if prev is not None and self._same(prev.device, old, device, new):
+                kept.append(device.name)
+                continue
+            if prev is not None:
+                old_task = await self._stop_device(device.name, safe=False)
+                self._start_device(device, new, old_task)
+                old_task.close_segments()
+                restarted.append(device.name)
+            else:
+                self._start_device(device, new)
+                started.append(device.name)
+        in_use = {id(t.link) for t in self._tasks.values()}
+        for link in before:
+            if id(link) not in in_use:
+                await link.close()
+        self._links = {n: l for n, l in self._links.items() if id(l) in in_use}
+        self.config = new
+        report = ReloadReport(tuple(kept), tuple(started), tuple(restarted), tuple(stopped))
+        log.info("map reloaded", kept=report.kept, started=report.started, restarted=report.restarted,
+                 stopped=report.stopped)
+        return report
+
+    @staticmethod
+    def _same(a: Device, old: Config, b: Device, new: Config) -> bool:
+        return a == b and old.bus(a.bus) == new.bus(b.bus) and old.gateway.shm == new.gateway.shm
+
+    # -- health -------------------------------------------------------------------------------------------
+
+    def alive(self) -> bool:
+        """Every device task is running and has finished a cycle recently (for the systemd watchdog)."""
+        now = time.monotonic()
+        for name, task in self._tasks.items():
+            if self._runners[name].done():
+                return False
+            timeout = self.config.bus(task.device.bus).timeout
+            if now - task.last_beat > max(5.0, 3 * (task.device.poll + timeout)):
+                return False
+        return True
+
+    def failed_segments(self) -> list[tuple[str, str]]:
+        return [(s.segment.name, s.error) for t in self._tasks.values() for s in t.slots if s.error]
+
+    def summary(self) -> str:
+        """One line for systemd's STATUS=."""
+        states = [t.state for t in self._tasks.values()]
+        good = sum(1 for s in states if s is Quality.GOOD)
+        failed = self.failed_segments()
+        text = f"{good}/{len(states)} devices good"
+        if failed:
+            text += f"; DEGRADED: {len(failed)} segment(s) failed ({', '.join(n for n, _ in failed)})"
+        return text
+
+    def status(self) -> dict[str, Any]:
+        """The whole picture for `gatewayctl status`."""
+        return {
+            "map": str(self.config.path),
+            "uptime_s": round(time.monotonic() - self.started_at, 1),
+            "summary": self.summary(),
+            "buses": {n: {"kind": l.bus.kind, "up": l.up, "connects": l.stats.connects,
+                          "reconnects": l.stats.reconnects, "failures": l.stats.failures}
+                      for n, l in self._links.items()},
+            "devices": {n: t.status() for n, t in self._tasks.items()},
+        }

@@ -1,0 +1,73 @@
+"""One bus connection shared by the devices on it: connect on demand, back off after failures, count."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import structlog
+
+from gatewayd.drivers.backoff import Backoff
+from gatewayd.errors import TransportError
+from gatewayd.model import Bus
+from gatewayd.types import RegisterDriver
+
+log = structlog.get_logger()
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of one bus link, for `gatewayctl status`."""
+
+    connects: int = 0
+    reconnects: int = 0
+    failures: int = 0
+
+
+class BusLink:
+    """Owns a driver; devices call `ensure()` before a request and `lost()` when a request says the link died."""
+
+    def __init__(self, bus: Bus, driver: RegisterDriver) -> None:
+        self.bus = bus
+        self.driver = driver
+        self.stats = LinkStats()
+        self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
+        self._retry_at = 0.0
+        self._was_up = False
+        self.generation = 0  # advances on every successful connect, so devices can see a reconnect
+
+    @property
+    def up(self) -> bool:
+        return self.driver.connected
+
+    async def ensure(self) -> None:
+        """Connect if down and the backoff allows; raise TransportError while the link cannot be used."""
+        if self.driver.connected:
+            return
+        now = time.monotonic()
+        if now < self._retry_at:
+            raise TransportError(f"bus {self.bus.name}: reconnect in {self._retry_at - now:.2f}s")
+        try:
+            await self.driver.connect()
+        except TransportError:
+            self._fail()
+            raise
+        self._backoff.reset()
+        self.stats.connects += 1
+        if self._was_up:
+            self.stats.reconnects += 1
+        self._was_up = True
+        self.generation += 1
+        log.info("bus connected", bus=self.bus.name, generation=self.generation)
+
+    async def lost(self) -> None:
+        """A request failed with a transport error: drop the connection and start backing off."""
+        await self.driver.close()
+        self._fail()
+
+    def _fail(self) -> None:
+        self.stats.failures += 1
+        self._retry_at = time.monotonic() + self._backoff.next_delay()
+
+    async def close(self) -> None:
+        await self.driver.close()

@@ -1,0 +1,89 @@
+"""The command rules of a to_device segment: startup content, writer sequence, once fields, deadman."""
+
+from __future__ import annotations
+
+from gatewayd.model import Direction, Encoding, Field, Prim, Register, Scalar, Segment, Table
+from gatewayd.runtime.commands import CommandTracker, Deadman
+
+
+def _segment(deadman: float | None = 0.5) -> Segment:
+    pulse = Field("pulse", Scalar(Prim.BOOL), target=Register(Table.COIL, 5, Encoding.BIT), once=True, safe=False)
+    speed = Field("speed", Scalar(Prim.REAL), target=Register(Table.HOLDING, 40, Encoding.FLOAT32), safe=0.0)
+    note = Field("note", Scalar(Prim.UINT))  # no `to:`: never reaches a device
+    return Segment("cmd", Direction.TO_DEVICE, (pulse, speed, note), deadman=deadman)
+
+
+def test_startup_content_is_not_a_command() -> None:
+    """Whatever the segment holds at startup is only a baseline."""
+    t = CommandTracker(_segment())
+    d = t.observe({"pulse": True, "speed": 1.5, "note": 7}, seq=4, now=0.0)
+    assert d.writes == {}
+    assert t.observe({"pulse": True, "speed": 1.5, "note": 7}, seq=4, now=0.1).writes == {}
+
+
+def test_unadvancing_writer_commands_by_change_and_fields_without_to_never_go_out() -> None:
+    """A ROBIN writer that never advances the sequence commands by changing content."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 0.0, "note": 0}, seq=0, now=0.0)
+    d = t.observe({"pulse": False, "speed": 2.0, "note": 9}, seq=0, now=1.0)
+    assert d.writes == {"speed": 2.0}
+    assert t.deadman is Deadman.UNARMED
+    # Never advanced, so the deadman never fires however long it stays quiet.
+    assert t.observe({"pulse": False, "speed": 2.0, "note": 9}, seq=0, now=100.0).writes == {}
+
+
+def test_sequence_advance_commands_unchanged_level_value() -> None:
+    """An advance of the writer sequence makes the held level value a command."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 1.0}, seq=3, now=0.0)
+    d = t.observe({"pulse": False, "speed": 1.0}, seq=4, now=0.1)
+    assert d.writes == {"speed": 1.0} and d.seq == 4 and d.seq_advanced
+    # Same value, sequence advancing again: the device already has it from us.
+    assert t.observe({"pulse": False, "speed": 1.0}, seq=5, now=0.2).writes == {}
+
+
+def test_once_field_written_only_on_change() -> None:
+    """A pulse is written when its value changes, not on every sequence advance."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    # The first advance also makes the held level value a command; the pulse goes out on its change.
+    assert t.observe({"pulse": True, "speed": 0.0}, seq=1, now=0.1).writes == {"pulse": True, "speed": 0.0}
+    assert t.observe({"pulse": True, "speed": 0.0}, seq=2, now=0.2).writes == {}
+    assert t.observe({"pulse": False, "speed": 0.0}, seq=3, now=0.3).writes == {"pulse": False}
+    assert "pulse" not in t.replay_values()
+
+
+def test_replay_holds_level_values_only() -> None:
+    """After a reconnect, level values of this run come back; pulses do not."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    t.observe({"pulse": True, "speed": 2.0}, seq=1, now=0.1)
+    assert t.replay_values() == {"speed": 2.0}
+    assert t.safe_values() == {"pulse": False, "speed": 0.0}
+
+
+def test_deadman_arms_fires_and_rearms() -> None:
+    """Armed by the first advance, fired after `deadman` without one, released by the next advance."""
+    t = CommandTracker(_segment(deadman=0.5))
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    assert t.deadman is Deadman.UNARMED
+    t.observe({"pulse": False, "speed": 1.0}, seq=1, now=1.0)
+    assert t.deadman is Deadman.ARMED
+    assert t.observe({"pulse": False, "speed": 1.0}, seq=1, now=1.4).writes == {}
+    fired = t.observe({"pulse": False, "speed": 1.0}, seq=1, now=1.6)
+    assert fired.fired and fired.writes == {"pulse": False, "speed": 0.0}
+    assert t.deadman is Deadman.FIRED and t.replay_values() == {}
+    t.applied_safe(fired.writes)
+    # Content changes without an advance do not pass while fired.
+    assert t.observe({"pulse": False, "speed": 2.0}, seq=1, now=1.7).writes == {}
+    back = t.observe({"pulse": False, "speed": 2.0}, seq=2, now=1.8)
+    assert back.writes == {"speed": 2.0} and t.deadman is Deadman.ARMED
+
+
+def test_no_deadman_configured() -> None:
+    """Without `deadman`, an advancing writer going quiet changes nothing."""
+    t = CommandTracker(_segment(deadman=None))
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    t.observe({"pulse": False, "speed": 1.0}, seq=1, now=0.1)
+    assert t.deadman is Deadman.NONE
+    assert t.observe({"pulse": False, "speed": 1.0}, seq=1, now=99.0).writes == {}

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# `make demo`: simulated conveyor PLC and HC10 arm, gatewayd on etc/gatewayd.yaml, and a live
+# `gatewayctl dump conveyor --watch`. Ctrl-C (or DEMO_SECONDS running out) stops everything and removes the
+# map's segments, so no process or segment is left behind.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+MAP=${MAP:-etc/gatewayd.yaml}
+DEMO_SECONDS=${DEMO_SECONDS:-0}
+run=$(mktemp -d -t gatewayd-demo.XXXXXX)
+sock=$run/control.sock
+sim_pid=""; gw_pid=""
+
+cleanup() {
+  trap - EXIT INT TERM
+  [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
+  [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
+  "$BIN/gatewayctl" --config "$MAP" clean >/dev/null
+  echo "demo stopped; logs were in $run (removed)"
+  rm -rf "$run"
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+"$BIN/python" -m tools.sim --config "$MAP" >"$run/sim.log" 2>&1 &
+sim_pid=$!
+"$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log"; exit 1; }
+
+"$BIN/gatewayd" --config "$MAP" --control-socket "$sock" --log json >"$run/gatewayd.log" 2>&1 &
+gw_pid=$!
+for _ in $(seq 100); do
+  "$BIN/gatewayctl" --config "$MAP" status --socket "$sock" >/dev/null 2>&1 && break
+  kill -0 "$gw_pid" 2>/dev/null || { cat "$run/gatewayd.log"; exit 1; }
+  sleep 0.1
+done
+
+# Commission the belt as a technician would: a setpoint written into the command segment reaches the PLC.
+"$BIN/gatewayctl" --config "$MAP" write conveyor_cmd speed_setpoint=1.2
+echo "gatewayd is running (pid $gw_pid). Showing 'gatewayctl dump conveyor --watch'; Ctrl-C stops the demo."
+if [ "$DEMO_SECONDS" -gt 0 ]; then
+  timeout --foreground "$DEMO_SECONDS" "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
+  "$BIN/gatewayctl" --config "$MAP" status --socket "$sock"
+else
+  "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
+fi
+exit 0

@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Install gatewayd on a Debian board: venv under /opt/gatewayd, map under /etc/gatewayd, the systemd unit.
+#
+#   sudo tools/install.sh                      # dedicated 'gatewayd' user (our own ROS nodes, later issue)
+#   sudo GATEWAYD_USER=ros tools/install.sh    # run as the ROS user: needed with unmodified robin_bridge
+#
+# Variables: PREFIX (/opt/gatewayd), ETC (/etc/gatewayd), UNIT_DIR (/etc/systemd/system), GATEWAYD_USER,
+# SHM_GROUP (group that may read/write segments; default the user's group), NO_SYSTEMCTL=1 to skip systemctl.
+set -euo pipefail
+src=$(cd "$(dirname "$0")/.." && pwd)
+PREFIX=${PREFIX:-/opt/gatewayd}
+ETC=${ETC:-/etc/gatewayd}
+UNIT_DIR=${UNIT_DIR:-/etc/systemd/system}
+USER_NAME=${GATEWAYD_USER:-gatewayd}
+PYTHON=${PYTHON:-python3}
+
+[ "$(id -u)" -eq 0 ] || { echo "install.sh: run as root (sudo)" >&2; exit 1; }
+
+if ! id "$USER_NAME" >/dev/null 2>&1; then
+  if [ "$USER_NAME" = gatewayd ]; then
+    useradd --system --home-dir /nonexistent --shell /usr/sbin/nologin --user-group gatewayd
+    echo "created system user gatewayd"
+  else
+    echo "install.sh: user $USER_NAME does not exist (it should be the user your ROS nodes run as)" >&2
+    exit 1
+  fi
+fi
+group=${SHM_GROUP:-$(id -gn "$USER_NAME")}
+getent group dialout >/dev/null && usermod -a -G dialout "$USER_NAME"
+
+"$PYTHON" -m venv "$PREFIX/venv"
+"$PREFIX/venv/bin/pip" install -q --upgrade "$src"
+
+install -d -m 0755 "$ETC"
+if [ ! -e "$ETC/gatewayd.yaml" ]; then
+  install -m 0644 "$src/etc/gatewayd.yaml" "$ETC/gatewayd.yaml"
+  echo "installed the demo map as $ETC/gatewayd.yaml: edit it for your devices"
+fi
+
+install -D -m 0644 "$src/systemd/gatewayd.service" "$UNIT_DIR/gatewayd.service"
+dropin="$UNIT_DIR/gatewayd.service.d"
+install -d -m 0755 "$dropin"
+cat > "$dropin/10-user.conf" <<CONF
+# Written by tools/install.sh: who gatewayd runs as (see docs/install.md, "Users and permissions").
+[Service]
+User=$USER_NAME
+Group=$group
+CONF
+
+"$PREFIX/venv/bin/gatewayctl" validate "$ETC/gatewayd.yaml" || echo "warning: $ETC/gatewayd.yaml has errors; fix them before starting"
+if [ -z "${NO_SYSTEMCTL:-}" ]; then
+  systemctl daemon-reload
+  systemctl enable gatewayd.service
+  echo "enabled gatewayd.service; start it with: systemctl start gatewayd"
+fi
+echo "gatewayd runs as $USER_NAME:$group; check a running system with: $PREFIX/venv/bin/gatewayctl doctor"
