@@ -27,6 +27,8 @@ def configure(*, json: bool | None = None, level: int = logging.INFO) -> None:
         logger_factory=structlog.PrintLoggerFactory(file=sys.stdout),
         cache_logger_on_first_use=False,
     )
+    # pymodbus logs every failed connect and frame error itself; gatewayd logs each state change once instead.
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
 
 def reset() -> None:

@@ -13,7 +13,8 @@ class RegisterDriver(Protocol):
 
     The constructor only stores its typed bus config; IO starts in `connect()`. Methods raise
     `TransportError` (link down: the caller reconnects with backoff), `DeviceTimeout` or `DeviceError`
-    (the link stays up). Requests of concurrent callers are serialized by the driver.
+    (the link stays up). `timeout` applies per request (default: the bus's). Requests of concurrent
+    callers are serialized by the driver.
     """
 
     @property
@@ -21,8 +22,12 @@ class RegisterDriver(Protocol):
 
     async def connect(self) -> None: ...
 
-    async def read(self, unit: int, plan: Sequence[ReadRequest]) -> RegisterImage: ...
+    async def read(
+        self, unit: int, plan: Sequence[ReadRequest], *, timeout: float | None = None
+    ) -> RegisterImage: ...
 
-    async def write(self, unit: int, batch: Sequence[WriteRequest]) -> None: ...
+    async def write(
+        self, unit: int, batch: Sequence[WriteRequest], *, timeout: float | None = None
+    ) -> None: ...
 
     async def close(self) -> None: ...

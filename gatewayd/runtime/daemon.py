@@ -14,22 +14,16 @@ import structlog
 
 from gatewayd import logs
 from gatewayd.config import validate
+from gatewayd.defaults import DEFAULT_CONFIG, EX_CONFIG, config_path
 from gatewayd.errors import Problem
 from gatewayd.model import Config
 from gatewayd.runtime.control import ControlServer
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
 
-EX_CONFIG = 78
-DEFAULT_CONFIG = "/etc/gatewayd/gatewayd.yaml"
 STALL_LIMIT = 2.0  # seconds the loop may lag before the watchdog stops being fed
 
 log = structlog.get_logger()
-
-
-def config_path(explicit: str | None) -> str:
-    """--config, else $GATEWAYD_CONFIG, else the installed default."""
-    return explicit or os.environ.get("GATEWAYD_CONFIG") or DEFAULT_CONFIG
 
 
 def report(problems: list[Problem]) -> bool:

@@ -6,6 +6,7 @@ import asyncio
 import math
 import struct
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -216,7 +217,7 @@ class DeviceTask:
     async def _poll(self) -> None:
         if not self._plan:
             return
-        image = await self.link.driver.read(self.device.unit_id, self._plan)
+        image = await self.link.driver.read(self.device.unit_id, self._plan, timeout=self.device.timeout)
         stamp = time.time_ns()
         now = time.monotonic()
         for slot in self._slots:
@@ -226,7 +227,7 @@ class DeviceTask:
                 values = {f.name: decode(f, image) for f in slot.segment.fields}
                 data = slot.layout.pack(values)
             except (ValueError, OverflowError, struct.error) as exc:
-                raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}")
+                raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}") from exc
             await slot.shm.publish(data, Quality.GOOD, stamp)
             slot.quality, slot.last_good = Quality.GOOD, now
 
@@ -268,7 +269,7 @@ class DeviceTask:
                 slot.result = Result.APPLIED
                 await slot.shm.report(decision.seq, Result.APPLIED, Quality.GOOD)
 
-    async def _write(self, slot: Slot, values: dict[str, Value]) -> Result:
+    async def _write(self, slot: Slot, values: Mapping[str, Value]) -> Result:
         """Encode, range-check and write these fields in as few requests as possible; the worst outcome."""
         assert slot.tracker is not None
         words: dict[Any, int] = {}
@@ -288,7 +289,7 @@ class DeviceTask:
             return worst
         batch = plan_writes(words, write_fc=self.device.write_fc)
         try:
-            await self.link.driver.write(self.device.unit_id, batch)
+            await self.link.driver.write(self.device.unit_id, batch, timeout=self.device.timeout)
         except DeviceError as exc:
             self.stats.device_errors += 1
             self._log.error("command failed", segment=slot.segment.name, error=str(exc))

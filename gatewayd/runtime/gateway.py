@@ -125,7 +125,7 @@ class Gateway:
         for link in before:
             if id(link) not in in_use:
                 await link.close()
-        self._links = {n: l for n, l in self._links.items() if id(l) in in_use}
+        self._links = {n: link for n, link in self._links.items() if id(link) in in_use}
         self.config = new
         report = ReloadReport(tuple(kept), tuple(started), tuple(restarted), tuple(stopped))
         log.info("map reloaded", kept=report.kept, started=report.started, restarted=report.restarted,
@@ -168,8 +168,10 @@ class Gateway:
             "map": str(self.config.path),
             "uptime_s": round(time.monotonic() - self.started_at, 1),
             "summary": self.summary(),
-            "buses": {n: {"kind": l.bus.kind, "up": l.up, "connects": l.stats.connects,
-                          "reconnects": l.stats.reconnects, "failures": l.stats.failures}
-                      for n, l in self._links.items()},
+            "buses": {
+                n: {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
+                    "reconnects": link.stats.reconnects, "failures": link.stats.failures}
+                for n, link in self._links.items()
+            },
             "devices": {n: t.status() for n, t in self._tasks.items()},
         }

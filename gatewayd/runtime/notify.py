@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 
@@ -26,10 +27,8 @@ class Notifier:
         if self._sock is None or self._address is None:
             return
         payload = "\n".join(f"{k}={v}" for k, v in fields.items()).encode()
-        try:
+        with contextlib.suppress(OSError):  # systemd gone (shutdown): nothing to tell anyone
             self._sock.sendto(payload, self._address)
-        except OSError:
-            pass  # systemd gone (shutdown); nothing to tell anyone
 
     def watchdog_interval(self) -> float | None:
         """Half of $WATCHDOG_USEC in seconds when systemd asks for pings for this very process."""

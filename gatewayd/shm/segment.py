@@ -1,22 +1,42 @@
 """One ROBIN segment as the daemon owns it: shm object + named semaphore of the same name, plus the sidecar.
 
-(Stub of the agreed interface; the shm work fills it in.)
+The data object `/dev/shm/<name>` holds exactly the struct's bytes and nothing else, so an unmodified
+robin_bridge reads and writes it. The sidecar `/dev/shm/<name>.meta` (gatewayd.shm.meta) is guarded by the
+same semaphore. All IO is pread/pwrite on the descriptors: a peer may truncate or unlink the objects at any
+time, and a mapping could then kill the daemon with SIGBUS. `check()` notices unlinked, replaced and
+truncated objects and re-creates them. The daemon never unlinks anything; `gatewayctl clean` does.
 """
 
 from __future__ import annotations
 
+import grp
+import os
+import pwd
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
+import posix_ipc
+import structlog
+
+from gatewayd.errors import PermissionProblem, SegmentError
 from gatewayd.model import Direction, Quality, Result, ShmSettings
-from gatewayd.shm.layout import Layout
+from gatewayd.shm import meta as sidecar
+from gatewayd.shm.layout import Layout, check_abi
+from gatewayd.shm.sem import Held, open_semaphore, sem_path, shm_path, take, take_back_overposts, try_take
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, slots=True)
 class Snapshot:
-    """A to_device segment's content as read under the lock."""
+    """A to_device segment's content as read under the lock, with the ROS writer's part of the sidecar."""
 
     data: bytes
     writer_seq: int
+    writer_wall_ns: int = 0
+    writer_pid: int = 0
 
 
 @dataclass(slots=True)
@@ -29,48 +49,470 @@ class SegmentStats:
     lock_waits: int = 0
 
 
+@dataclass(slots=True)
+class _Handles:
+    """The open objects of a segment, with the inode each had when opened."""
+
+    sem: posix_ipc.Semaphore
+    sem_ino: int | None
+    data: posix_ipc.SharedMemory
+    meta: posix_ipc.SharedMemory
+    data_fd: int = -1
+    meta_fd: int = -1
+
+    def __post_init__(self) -> None:
+        self.data_fd, self.meta_fd = self.data.fd, self.meta.fd
+
+
 class Segment:
     """The daemon's handle on one segment. Never unlinks; re-creates what a peer unlinked or truncated."""
 
     def __init__(self, layout: Layout, direction: Direction, settings: ShmSettings) -> None:
-        raise NotImplementedError
+        self._layout = layout
+        self._direction = direction
+        self._settings = settings
+        self._stats = SegmentStats()
+        self._log = structlog.get_logger().bind(segment=layout.name)
+        self._h: _Handles | None = None
+        self._gid: int | None = None
+        self._pid = os.getpid()
+        # Bytes 0..23 of the sidecar, by quality code: only the quality changes among them.
+        self._heads = {q: sidecar.pack_head(direction, q, layout.hash, layout.size, self._pid) for q in Quality}
+        # What the daemon last wrote (to_ros) or read (to_device): restored into a re-created data object.
+        self._data = bytes(layout.size)
+        # The daemon's part of the sidecar (see gatewayd.shm.meta).
+        self._seq = 0
+        self._quality = Quality.NOT_YET
+        self._update_mono = 0
+        self._update_wall = 0
+        self._applied_seq = 0
+        self._result = Result.NONE
+        # The ROS writer's part as last seen: restored into a re-created sidecar.
+        self._writer = (0, 0, 0)
+        # Content still to be written at the next locked access (after open or a re-creation).
+        self._restore_data = False
+        self._restore_writer = False
+        self._restore_daemon = False
 
     @property
     def name(self) -> str:
-        raise NotImplementedError
+        return self._layout.name
+
+    @property
+    def layout(self) -> Layout:
+        return self._layout
+
+    @property
+    def direction(self) -> Direction:
+        return self._direction
 
     @property
     def stats(self) -> SegmentStats:
-        raise NotImplementedError
+        return self._stats
+
+    @property
+    def seq(self) -> int:
+        """The daemon's sequence number as last written to the sidecar."""
+        return self._seq
+
+    # -----------------------------------------------------------------------------------------------------------
+    # opening
 
     def open(self) -> None:
-        """Create or attach data, sidecar and semaphore; apply mode/group. Raises SegmentError/PermissionProblem."""
-        raise NotImplementedError
+        """Create or attach data, sidecar and semaphore; apply mode/group.
+
+        Raises SegmentError, or PermissionProblem when an existing object's owner or mode locks us out.
+        """
+        if self._h is not None:
+            return
+        check_abi()
+        self._gid = _group_id(self._settings.group)
+        sem, _ = self._open_sem()
+        try:
+            data, _ = self._open_shm(self.name, self._layout.size)
+            try:
+                meta, meta_created = self._open_shm(sidecar.name_of(self.name), sidecar.SIZE)
+            except BaseException:
+                data.close_fd()
+                raise
+        except BaseException:
+            sem.close()
+            raise
+        self._h = _Handles(sem, _inode(sem_path(self.name)), data, meta)
+        self._restore_writer = not self._adopt_meta(meta_created)
+        self._restore_daemon = True  # our pid, NOT_YET and a fresh heartbeat, at the first chance
+        self._flush_now()
+
+    def _open_sem(self) -> tuple[posix_ipc.Semaphore, bool]:
+        path = sem_path(self.name)
+        try:
+            sem, created = open_semaphore(self.name, self._settings.mode)
+        except posix_ipc.PermissionsError as e:
+            raise PermissionProblem(_permission_message(self.name, str(path))) from e
+        except posix_ipc.Error as e:
+            raise SegmentError(f"segment {self.name}: cannot open semaphore {path}: {e}") from e
+        self._apply_permissions(str(path), None)
+        return sem, created
+
+    def _open_shm(self, name: str, size: int) -> tuple[posix_ipc.SharedMemory, bool]:
+        """Open or create one shm object, sized and with our mode/group; (object, created)."""
+        path = shm_path(name)
+        try:
+            shm, created = _open_or_create(name, self._settings.mode)
+        except posix_ipc.PermissionsError as e:
+            raise PermissionProblem(_permission_message(self.name, str(path))) from e
+        except posix_ipc.Error as e:
+            raise SegmentError(f"segment {self.name}: cannot open {path}: {e}") from e
+        try:
+            have = os.fstat(shm.fd).st_size
+            if have != size:
+                if have and not created:
+                    self._log.warning("segment_size_mismatch", path=str(path), size=have, expected=size)
+                os.ftruncate(shm.fd, size)
+        except OSError as e:
+            shm.close_fd()
+            raise SegmentError(f"segment {self.name}: cannot size {path} to {size} bytes: {e}") from e
+        self._apply_permissions(str(path), shm.fd)
+        return shm, created
+
+    def _apply_permissions(self, path: str, fd: int | None) -> None:
+        """fchmod/fchown (chmod/chown for the semaphore) to the map's mode and group, whatever the umask."""
+        target: int | str = path if fd is None else fd
+        st = os.stat(target)
+        mode = self._settings.mode & 0o7777
+        try:
+            if st.st_mode & 0o7777 != mode:
+                os.chmod(target, mode)
+            if self._gid is not None and st.st_gid != self._gid:
+                os.chown(target, -1, self._gid)
+        except PermissionError as e:
+            # We can use it (we opened it read-write) but do not own it: carry on with what is there.
+            self._log.warning(
+                "segment_permissions_kept",
+                path=path,
+                owner=_owner(st.st_uid),
+                mode=f"{st.st_mode & 0o7777:04o}",
+                wanted=f"{mode:04o}",
+                error=str(e),
+            )
+
+    def _adopt_meta(self, created: bool) -> bool:
+        """Continue the sequence and keep the writer's part of a sidecar a previous daemon left; True if so."""
+        if created:
+            return False
+        raw = os.pread(self._handles().meta_fd, sidecar.SIZE, 0).ljust(sidecar.SIZE, b"\0")
+        old = sidecar.unpack(raw)
+        if not old.valid or old.layout_hash != self._layout.hash or old.direction is not self._direction:
+            return False
+        self._seq, self._update_mono, self._update_wall = old.seq, old.update_mono_ns, old.update_wall_ns
+        self._applied_seq, self._result = old.applied_seq, old.result
+        self._writer = (old.writer_pid, old.writer_seq, old.writer_wall_ns)
+        return True
+
+    # -----------------------------------------------------------------------------------------------------------
+    # the daemon's operations
+
+    def try_publish(self, data: bytes, quality: Quality, stamp_ns: int | None = None) -> bool:
+        """publish() if the semaphore is free right now; False (nothing written) if it is taken.
+
+        The hot path of the daemon (docs/performance.md), hence written out rather than through `_run`.
+        """
+        h = self._h
+        if h is None or self._direction is not Direction.TO_ROS or len(data) != self._layout.size:
+            self._check_publish(data)
+            h = self._handles()
+        sem = h.sem
+        try:
+            sem.acquire(0)
+        except posix_ipc.BusyError:
+            return False
+        overposts = take_back_overposts(sem) if sem.value > 0 else 0
+        try:
+            if self._restore_data or self._restore_writer or self._restore_daemon:
+                self._restore_locked()
+            os.pwrite(h.data_fd, data, 0)
+            self._data = data
+            self._quality = quality
+            self._seq += 1
+            self._update_mono = now = time.monotonic_ns()
+            self._update_wall = time.time_ns() if stamp_ns is None else stamp_ns
+            self._write_daemon(now)
+        except OSError as e:
+            raise SegmentError(f"segment {self.name}: {e}") from e
+        finally:
+            sem.release()
+        if overposts:
+            self._note(Held(sem, overposts))
+        return True
 
     async def publish(self, data: bytes, quality: Quality, stamp_ns: int | None = None) -> None:
-        """to_ros: write the struct and advance the sequence, under the semaphore (never blocks the loop)."""
-        raise NotImplementedError
+        """to_ros: write the struct and advance the sequence, under the semaphore (never blocks the loop).
+
+        `stamp_ns` is the sample's wall-clock time (CLOCK_REALTIME ns); now when None.
+        """
+        if not self.try_publish(data, quality, stamp_ns):
+            await self._locked(lambda: self._publish_locked(data, quality, stamp_ns))
 
     async def set_quality(self, quality: Quality) -> None:
         """Change quality (and heartbeat) without touching the data or the sequence."""
-        raise NotImplementedError
+
+        def write() -> None:
+            self._quality = quality
+            self._write_daemon()
+
+        await self._locked(write)
 
     async def read(self) -> Snapshot:
         """to_device: the struct's bytes and the writer sequence, under the semaphore."""
-        raise NotImplementedError
+        snapshot = await self._locked(self._read_locked)
+        if snapshot is None:  # the object shrank under us: repair it, and report what we last saw
+            self.check()
+            pid, seq, wall = self._writer
+            return Snapshot(self._data, seq, wall, pid)
+        return snapshot
 
     async def report(self, applied_seq: int, result: Result, quality: Quality) -> None:
         """to_device: record what became of the command with writer sequence `applied_seq`."""
-        raise NotImplementedError
+
+        def write() -> None:
+            self._applied_seq, self._result, self._quality = applied_seq, result, quality
+            self._advance(None)
+            self._write_daemon()
+
+        await self._locked(write)
 
     async def heartbeat(self) -> None:
         """Refresh the daemon heartbeat in the sidecar."""
-        raise NotImplementedError
+        await self._locked(self._write_daemon)
+
+    def _check_publish(self, data: bytes) -> None:
+        if self._direction is not Direction.TO_ROS:
+            raise SegmentError(f"segment {self.name} is to_device: its data belongs to the ROS side")
+        if len(data) != self._layout.size:
+            raise ValueError(f"segment {self.name}: {len(data)} bytes, the struct has {self._layout.size}")
+
+    def _publish_locked(self, data: bytes, quality: Quality, stamp_ns: int | None) -> None:
+        os.pwrite(self._handles().data_fd, data, 0)
+        self._data = data
+        self._quality = quality
+        self._advance(stamp_ns)
+        self._write_daemon()
+
+    def _read_locked(self) -> Snapshot | None:
+        h = self._handles()
+        data = os.pread(h.data_fd, self._layout.size, 0)
+        writer = os.pread(h.meta_fd, sidecar.WRITER.size, sidecar.WRITER_OFFSET)
+        if len(data) != self._layout.size or len(writer) != sidecar.WRITER.size:
+            return None
+        pid, seq, wall = sidecar.WRITER.unpack(writer)
+        self._data = data
+        self._writer = (pid, seq, wall)
+        return Snapshot(data, seq, wall, pid)
+
+    def _advance(self, stamp_ns: int | None) -> None:
+        self._seq += 1
+        self._update_mono = time.monotonic_ns()
+        self._update_wall = time.time_ns() if stamp_ns is None else stamp_ns
+
+    def _write_daemon(self, beat: int | None = None) -> None:
+        """Write the daemon's part of the sidecar (bytes 0..67), with a fresh heartbeat (now unless `beat`)."""
+        self._restore_daemon = False
+        tail = sidecar.DAEMON_TAIL.pack(
+            self._seq,
+            self._update_mono,
+            self._update_wall,
+            time.monotonic_ns() if beat is None else beat,
+            self._applied_seq,
+            self._result,
+        )
+        os.pwrite(self._handles().meta_fd, self._heads[self._quality] + tail, 0)
+
+    # -----------------------------------------------------------------------------------------------------------
+    # locking
+
+    async def _locked(self, work: Callable[[], _T]) -> _T:
+        """Run `work` holding the semaphore, taken without blocking the loop (gatewayd.shm.sem.take)."""
+        held = try_take(self._handles().sem)
+        if held is None:
+            held = await take(lambda: self._handles().sem, self._settings.lock_timeout)
+        return self._run(held, work)
+
+    def _run(self, held: Held, work: Callable[[], _T]) -> _T:
+        """The critical section: pending restores first, then `work`; always posts; counts repairs."""
+        try:
+            self._restore_locked()
+            return work()
+        except OSError as e:
+            raise SegmentError(f"segment {self.name}: {e}") from e
+        finally:
+            held.release()
+            self._note(held)
+
+    def _note(self, held: Held) -> None:
+        if held.waited:
+            self._stats.lock_waits += 1
+        if held.recovered:
+            self._stats.lock_recoveries += 1
+            self._log.warning(
+                "segment_lock_recovered",
+                held_longer_than_ms=round(self._settings.lock_timeout * 1000, 1),
+                action="posted the semaphore once for a dead holder",
+            )
+        if held.overposts:
+            self._stats.overposts_fixed += 1
+            self._log.warning("segment_overpost_fixed", extra_posts=held.overposts, action="took it back to 1")
+
+    # -----------------------------------------------------------------------------------------------------------
+    # re-creation
 
     def check(self) -> bool:
-        """Re-create the segment if a peer unlinked or truncated it (inode/size); True if it did."""
-        raise NotImplementedError
+        """Re-create the segment if a peer unlinked or truncated it (inode/size); True if it did.
+
+        Raises PermissionProblem if a peer re-created an object that this process cannot open; the old
+        handles stay in place, and the next call tries again.
+        """
+        h = self._h
+        if h is None:
+            return False
+        repairs: list[str] = []
+        sem_ino = _inode(sem_path(self.name))
+        if sem_ino is None or sem_ino != h.sem_ino:
+            sem, created = self._open_sem()
+            h.sem.close()
+            h.sem, h.sem_ino = sem, _inode(sem_path(self.name))
+            repairs.append("semaphore " + ("re-created" if created else "replaced by a peer"))
+        data = self._check_shm(h.data, self.name, self._layout.size, repairs)
+        if data is not None:
+            h.data, h.data_fd = data, data.fd
+        meta = self._check_shm(h.meta, sidecar.name_of(self.name), sidecar.SIZE, repairs)
+        if meta is not None:
+            h.meta, h.meta_fd = meta, meta.fd
+        if not repairs:
+            return False
+        self._stats.recreations += 1
+        self._log.warning("segment_recreated", repairs=repairs)
+        self._flush_now()
+        return True
+
+    def _check_shm(
+        self, shm: posix_ipc.SharedMemory, name: str, size: int, repairs: list[str]
+    ) -> posix_ipc.SharedMemory | None:
+        """The re-opened object if `name` no longer names `shm`; fixes its size in place otherwise."""
+        st = os.fstat(shm.fd)
+        ino = _inode(shm_path(name))
+        is_data = name == self.name
+        if ino == st.st_ino:
+            if st.st_size == size:
+                return None
+            os.ftruncate(shm.fd, size)
+            repairs.append(f"{name} truncated to {st.st_size} bytes, sized back to {size}")
+            self._mark_restore(is_data, created=True)
+            return None
+        new, created = self._open_shm(name, size)
+        shm.close_fd()
+        repairs.append(f"{name} " + ("re-created" if created else "replaced by a peer"))
+        self._mark_restore(is_data, created)
+        return new
+
+    def _mark_restore(self, is_data: bool, created: bool) -> None:
+        """What to rewrite into a repaired object: the sidecar always; data if it is ours or we made it.
+
+        A to_device object a peer re-created holds that peer's content: it is left alone.
+        """
+        if not is_data:
+            self._restore_writer = self._restore_daemon = True
+        elif self._direction is Direction.TO_ROS or created:
+            self._restore_data = True
+
+    def _flush_now(self) -> None:
+        """Write pending restores now if the semaphore is free; else the next locked operation will."""
+        held = try_take(self._handles().sem)
+        if held is not None:
+            self._run(held, lambda: None)
+
+    def _restore_locked(self) -> None:
+        h = self._handles()
+        if self._restore_data:
+            os.pwrite(h.data_fd, self._data, 0)
+            self._restore_data = False
+        if self._restore_writer:
+            tail = sidecar.pack_writer(*self._writer).ljust(sidecar.SIZE - sidecar.WRITER_OFFSET, b"\0")
+            os.pwrite(h.meta_fd, tail, sidecar.WRITER_OFFSET)
+            self._restore_writer = False
+        if self._restore_daemon:
+            self._write_daemon()
+
+    # -----------------------------------------------------------------------------------------------------------
 
     def close(self) -> None:
         """Release fds and the semaphore handle. Does not unlink."""
-        raise NotImplementedError
+        h, self._h = self._h, None
+        if h is None:
+            return
+        h.data.close_fd()
+        h.meta.close_fd()
+        h.sem.close()
+
+    def _handles(self) -> _Handles:
+        if self._h is None:
+            raise SegmentError(f"segment {self.name} is not open")
+        return self._h
+
+
+def _open_or_create(name: str, mode: int) -> tuple[posix_ipc.SharedMemory, bool]:
+    """Create `name` exclusively, else open the existing one without O_CREAT (fs.protected_regular allows)."""
+    for _ in range(8):  # a peer may unlink between our two attempts; try again
+        try:
+            return posix_ipc.SharedMemory("/" + name, posix_ipc.O_CREX, mode, 0), True
+        except posix_ipc.ExistentialError:
+            pass
+        try:
+            return posix_ipc.SharedMemory("/" + name, 0), False
+        except posix_ipc.ExistentialError:
+            pass
+    raise SegmentError(f"{shm_path(name)} keeps appearing and vanishing")
+
+
+def _inode(path: object) -> int | None:
+    try:
+        return os.stat(str(path)).st_ino
+    except FileNotFoundError:
+        return None
+
+
+def _group_id(group: str | None) -> int | None:
+    if group is None:
+        return None
+    if group.isdigit():
+        return int(group)
+    try:
+        return grp.getgrnam(group).gr_gid
+    except KeyError:
+        raise SegmentError(
+            f"group {group!r} (gateway.shm.group) does not exist: create it (groupadd {group}) or change the map"
+        ) from None
+
+
+def _owner(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return str(uid)
+
+
+def _permission_message(segment: str, path: str) -> str:
+    """What PermissionProblem says: who owns the object, and what to do about it."""
+    try:
+        st = os.stat(path)
+        found = f"it exists, owned by {_owner(st.st_uid)} with mode {st.st_mode & 0o7777:04o}"
+    except OSError:
+        found = "it exists"
+    return (
+        f"segment {segment}: cannot open {path}: {found}, and user {_owner(os.geteuid())} may not use it. "
+        "A ROS node (robin_bridge creates segments with mode 0700) probably started before gatewayd. "
+        "Start gatewayd before the ROS nodes (its systemd unit orders itself so), or run gatewayd and the "
+        "ROS nodes as one user; then remove the stale objects with `gatewayctl clean`. Note that with "
+        "fs.protected_regular >= 1 (Debian 12 sets 2) an unmodified robin_bridge, which opens with O_CREAT, "
+        "cannot open segments owned by another non-root user either: with robin_bridge, run gatewayd as the "
+        "ROS user (docs/install.md)."
+    )

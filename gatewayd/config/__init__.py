@@ -1,0 +1,59 @@
+"""The device map: YAML with marks in, every problem at once out, or one frozen `gatewayd.model.Config`.
+
+    load(path)            Config, or ConfigError listing every error (warnings are dropped)
+    validate(path)        (Config or None, errors and warnings in file order)
+    loads(text, filename) Config from text, for tests; raises ConfigError
+
+Problems carry the file as the caller gave it, a 1-based line and column of the offending value (the key, for
+unknown keys and names; the parent mapping, for missing keys) and the dotted key path. docs/config.md lists
+every key.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from gatewayd.config.parse import parse_map
+from gatewayd.errors import ConfigError, Problem
+from gatewayd.model import Config
+
+__all__ = ["load", "loads", "validate"]
+
+
+def validate(path: str | os.PathLike[str]) -> tuple[Config | None, list[Problem]]:
+    """Parse a map file and return all its problems, warnings included; Config is None if any is an error.
+
+    For `gatewayctl validate` and for the daemon, which logs the warnings of a map it accepts.
+    """
+    file = os.fspath(path)
+    try:
+        data = Path(file).read_bytes()
+    except OSError as exc:
+        return None, [Problem(file, 1, 1, "", f"cannot read the map: {exc.strerror or exc}")]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        before = data[: exc.start]
+        line = before.count(b"\n") + 1
+        column = exc.start - (before.rfind(b"\n") + 1) + 1
+        return None, [Problem(file, line, column, "", "the map is not UTF-8 text")]
+    return parse_map(text, file)
+
+
+def load(path: str | os.PathLike[str]) -> Config:
+    """The map's Config; raises ConfigError with every error if there is any."""
+    config, problems = validate(path)
+    return _checked(config, problems)
+
+
+def loads(text: str, filename: str = "<string>") -> Config:
+    """The Config of a map given as text (tests, and maps that do not live in a file)."""
+    config, problems = parse_map(text, filename)
+    return _checked(config, problems)
+
+
+def _checked(config: Config | None, problems: list[Problem]) -> Config:
+    if config is None:
+        raise ConfigError([p for p in problems if not p.warning])
+    return config

@@ -1,0 +1,200 @@
+"""A device and its segments: bus reference, unit id, poll period, and the direction rules of segments."""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Mapping
+
+from gatewayd.config.checks import Sites
+from gatewayd.config.fields import parse_field
+from gatewayd.config.hints import did_you_mean
+from gatewayd.config.names import check_name
+from gatewayd.config.reading import (
+    Report,
+    as_map,
+    check_keys,
+    get_choice,
+    get_duration,
+    get_int,
+    get_map,
+    get_str,
+    join,
+    value_of,
+)
+from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.model import Device, Direction, Field, Segment, StructType, WriteFc
+
+DEVICE_KEYS = ("bus", "unit_id", "poll", "write_fc", "max_gap", "timeout", "segments")
+SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after")
+FAST_POLL = 0.010
+DEFAULT_POLL = 1.0
+DEFAULT_UNIT_ID = 1
+DEFAULT_MAX_GAP = 8
+
+ONLY_TO_DEVICE = {"deadman": "'deadman' guards commands, so it applies to to_device segments only"}
+ONLY_TO_ROS = {
+    "stale_after": "'stale_after' ages samples read from the device, so it applies to to_ros segments only"
+}
+
+UNGUARDED = (
+    "an unmodified ROBIN writer never advances the writer sequence, so for such a writer "
+    "the deadman never arms and its commands pass unguarded"
+)
+WRITERS = "gatewayctl write and writers built for gatewayd advance it"
+
+# (field path, its `to:` node, the field) for each field that writes
+Writes = list[tuple[str, Node, Field]]
+
+
+def parse_device(
+    report: Report,
+    name: str,
+    node: Node,
+    path: str,
+    bus_names: Collection[str],
+    structs: Mapping[str, StructType],
+    sites: Sites,
+) -> Device | None:
+    """The Device, or None when it is wrong; records its segment names and writes in `sites`."""
+    mapping = as_map(report, node, path)
+    if mapping is None:
+        return None
+    check_keys(report, mapping, path, DEVICE_KEYS)
+    bus = _bus_name(report, mapping, path, bus_names)
+    unit_id = get_int(report, mapping, "unit_id", path, 0, 255)
+    unit_id = DEFAULT_UNIT_ID if unit_id is None else unit_id
+    poll = get_duration(report, mapping, "poll", path) or DEFAULT_POLL
+    poll_node = value_of(report, mapping, "poll", path)
+    if poll < FAST_POLL and isinstance(poll_node, ScalarNode):
+        report.warn(
+            poll_node,
+            join(path, "poll"),
+            f"poll {poll_node.text} is faster than 10ms",
+            "few devices and links keep up; the achieved period will be longer",
+        )
+    write_fc = get_choice(report, mapping, "write_fc", path, WriteFc) or WriteFc.AUTO
+    max_gap = get_int(report, mapping, "max_gap", path, 0, 65535)
+    timeout = get_duration(report, mapping, "timeout", path)
+    segments = _segments(report, mapping, path, structs, sites, (bus, unit_id))
+    if bus is None or segments is None:
+        return None
+    return Device(
+        name, bus, unit_id, poll, segments, write_fc, DEFAULT_MAX_GAP if max_gap is None else max_gap, timeout
+    )
+
+
+def _bus_name(report: Report, mapping: MapNode, path: str, bus_names: Collection[str]) -> str | None:
+    bus = get_str(report, mapping, "bus", path, required=True)
+    if bus is None or bus in bus_names:
+        return bus
+    at = value_of(report, mapping, "bus", path) or mapping
+    hint = did_you_mean(bus, bus_names) or (
+        f"buses: {', '.join(sorted(bus_names))}" if bus_names else "declare it under buses:"
+    )
+    report.error(at, join(path, "bus"), f"unknown bus '{bus}'", hint)
+    return None
+
+
+def _segments(
+    report: Report,
+    mapping: MapNode,
+    path: str,
+    structs: Mapping[str, StructType],
+    sites: Sites,
+    unit: tuple[str | None, int],
+) -> tuple[Segment, ...] | None:
+    node = get_map(report, mapping, "segments", path, required=True)
+    if node is None:
+        return None
+    spath = join(path, "segments")
+    if not node.entries:
+        report.error(node, spath, "a device needs at least one segment")
+    segments: list[Segment] = []
+    ok = True
+    for entry in node.entries:
+        sub = join(spath, entry.name)
+        named = check_name(report, entry.key, sub, "segment")
+        if named:
+            sites.segments.append((entry.key, sub))
+        writes: Writes = []
+        segment = parse_segment(report, entry.name, entry.value, sub, structs, writes)
+        bus, unit_id = unit
+        for field_path, at, written in writes:
+            if bus is not None:
+                sites.add_write(bus, unit_id, written, at, join(field_path, "to"))
+        ok = ok and named and segment is not None
+        if segment is not None:
+            segments.append(segment)
+    return tuple(segments) if ok and segments else None
+
+
+def parse_segment(
+    report: Report, name: str, node: Node, path: str, structs: Mapping[str, StructType], writes: Writes
+) -> Segment | None:
+    """The Segment, or None when it is wrong; appends each field that writes to `writes`."""
+    mapping = as_map(report, node, path)
+    if mapping is None:
+        return None
+    direction = get_choice(report, mapping, "direction", path, Direction, required=True)
+    elsewhere = {Direction.TO_ROS: ONLY_TO_DEVICE, Direction.TO_DEVICE: ONLY_TO_ROS, None: {}}[direction]
+    check_keys(report, mapping, path, [k for k in SEGMENT_KEYS if k not in elsewhere], elsewhere)
+    deadman = None if direction is Direction.TO_ROS else get_duration(report, mapping, "deadman", path)
+    stale_after = None if direction is Direction.TO_DEVICE else get_duration(report, mapping, "stale_after", path)
+    fields = _fields(report, mapping, path, direction, structs, writes)
+    if direction is Direction.TO_DEVICE and fields is not None:
+        _command_warnings(report, mapping, path, deadman, fields)
+    if direction is None or fields is None:
+        return None
+    return Segment(name, direction, fields, deadman, stale_after)
+
+
+def _fields(
+    report: Report,
+    mapping: MapNode,
+    path: str,
+    direction: Direction | None,
+    structs: Mapping[str, StructType],
+    writes: Writes,
+) -> tuple[Field, ...] | None:
+    node = get_map(report, mapping, "fields", path, required=True)
+    if node is None:
+        return None
+    fpath = join(path, "fields")
+    if not node.entries:
+        report.error(node, fpath, "a segment needs at least one field")
+        return None
+    fields: list[Field] = []
+    ok = True
+    for entry in node.entries:
+        sub = join(fpath, entry.name)
+        named = check_name(report, entry.key, sub, "field")
+        parsed = parse_field(report, entry.name, entry.value, sub, direction, structs)
+        ok = ok and named and parsed is not None
+        if parsed is not None and parsed.target is not None and isinstance(entry.value, MapNode):
+            to_entry = entry.value.entry("to")
+            writes.append((sub, to_entry.value if to_entry else entry.value, parsed))
+        if parsed is not None:
+            fields.append(parsed)
+    return tuple(fields) if ok else None
+
+
+def _command_warnings(
+    report: Report, mapping: MapNode, path: str, deadman: float | None, fields: tuple[Field, ...]
+) -> None:
+    """What a to_device segment does not guard: a deadman a ROBIN writer never arms, safe values without one."""
+    deadman_node = value_of(report, mapping, "deadman", path)
+    if deadman is not None and isinstance(deadman_node, ScalarNode):
+        report.warn(
+            deadman_node,
+            join(path, "deadman"),
+            f"deadman {deadman_node.text} arms only once the writer advances the writer sequence; {UNGUARDED}",
+            WRITERS,
+        )
+    elif deadman is None and any(f.safe is not None for f in fields):
+        report.warn(
+            mapping,
+            path,
+            "safe values are set but the segment has no deadman, so they are not written when commands stop",
+            f"the same holds with a deadman: {UNGUARDED}",
+        )
+    if not any(f.target is not None for f in fields):
+        report.warn(mapping, path, "no field has 'to:', so nothing in this segment reaches the device")

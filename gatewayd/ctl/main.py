@@ -1,0 +1,165 @@
+"""`gatewayctl`: the technician's tool — validate, header, dump, status, write, clean, doctor.
+
+Each command is a function `(args) -> int` so tests run them in-process. `dump`, `write` and `clean` use the
+segments directly and work while the daemon is hung or down; only `status` needs the control socket.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from gatewayd.config import validate
+from gatewayd.ctl import doctor, dump, write
+from gatewayd.ctl.control_client import request
+from gatewayd.defaults import EX_CONFIG, config_path
+from gatewayd.errors import ConfigError, GatewayError
+from gatewayd.model import Config
+
+EX_USAGE = 64
+EX_UNAVAILABLE = 69
+
+
+def _load(args: argparse.Namespace, positional: str | None = None) -> Config:
+    path = positional or config_path(args.config)
+    config, problems = validate(path)
+    errors = [p for p in problems if not p.warning]
+    if config is None:
+        raise ConfigError(errors)
+    return config
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Print every problem of a map; exit 78 if any is an error."""
+    path = args.file or config_path(args.config)
+    config, problems = validate(path)
+    for p in problems:
+        print(p)
+    errors = sum(1 for p in problems if not p.warning)
+    warnings = len(problems) - errors
+    if config is None:
+        print(f"{path}: {errors} error(s), {warnings} warning(s)", file=sys.stderr)
+        return EX_CONFIG
+    segs = len(config.segments())
+    print(f"{path}: ok — {len(config.buses)} bus(es), {len(config.devices)} device(s), {segs} segment(s)"
+          + (f", {warnings} warning(s)" if warnings else ""))
+    return 0
+
+
+def cmd_header(args: argparse.Namespace) -> int:
+    """Write the C header of every segment struct (robin_bridge structs.h style)."""
+    from gatewayd.codegen.header import render_header
+
+    text = render_header(_load(args, args.file))
+    if args.output:
+        Path(args.output).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def cmd_dump(args: argparse.Namespace) -> int:
+    """Show a device's segments: fields with values and units, quality, age, sequence."""
+    config = _load(args)
+    try:
+        device = config.device(args.device)
+    except KeyError:
+        names = ", ".join(d.name for d in config.devices)
+        print(f"gatewayctl: no device {args.device!r} in {config.path} (devices: {names})", file=sys.stderr)
+        return EX_USAGE
+    return dump.run(device, as_json=args.json, watch=args.watch, interval=args.interval)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """Ask the running daemon for its per-device picture over the control socket."""
+    socket = args.socket
+    if socket is None:
+        socket = _load(args).gateway.control_socket
+    try:
+        reply = asyncio.run(request(socket, "status"))
+    except (OSError, TimeoutError) as exc:
+        print(f"gatewayctl: no answer on {socket}: {exc} (is gatewayd running? `gatewayctl dump` works without it)",
+              file=sys.stderr)
+        return EX_UNAVAILABLE
+    if args.json:
+        print(json.dumps(reply["status"], indent=2))
+    else:
+        dump.print_status(reply["status"])
+    return 0
+
+
+def cmd_write(args: argparse.Namespace) -> int:
+    """Write fields of a to_device segment and advance its writer sequence (commissioning)."""
+    return write.run(_load(args), args.segment, args.assignments)
+
+
+def cmd_clean(args: argparse.Namespace) -> int:
+    """Unlink every segment, sidecar and semaphore of a map (the daemon itself never does)."""
+    from gatewayd.shm.client import unlink
+
+    config = _load(args, args.file)
+    removed = 0
+    for _, segment in config.segments():
+        removed += unlink(segment.name)
+    print(f"removed {removed} object(s) of {len(config.segments())} segment(s)")
+    return 0
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Check the sysctl, owners, modes and group membership of a map's segments; say what to change."""
+    return doctor.run(_load(args, args.file))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gatewayctl", description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--config", "-c", help="device map (default $GATEWAYD_CONFIG or /etc/gatewayd/gatewayd.yaml)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def add(name: str, fn: Callable[[argparse.Namespace], int], help: str) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help)
+        sp.set_defaults(fn=fn)
+        return sp
+
+    add("validate", cmd_validate, "check a map; exit 78 on errors").add_argument("file", nargs="?")
+    sp = add("header", cmd_header, "C header of the segment structs")
+    sp.add_argument("file", nargs="?")
+    sp.add_argument("-o", "--output")
+    sp = add("dump", cmd_dump, "a device's segments, read directly from shared memory")
+    sp.add_argument("device")
+    sp.add_argument("--json", action="store_true")
+    sp.add_argument("--watch", action="store_true")
+    sp.add_argument("--interval", type=float, default=0.5)
+    sp = add("status", cmd_status, "the daemon's per-device status")
+    sp.add_argument("--socket")
+    sp.add_argument("--json", action="store_true")
+    sp = add("write", cmd_write, "write FIELD=VALUE into a to_device segment, advancing its sequence")
+    sp.add_argument("segment")
+    sp.add_argument("assignments", nargs="+", metavar="FIELD=VALUE")
+    add("clean", cmd_clean, "unlink a map's segments").add_argument("file", nargs="?")
+    add("doctor", cmd_doctor, "check users, modes and groups").add_argument("file", nargs="?")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `gatewayctl`; returns the exit status."""
+    args = parser().parse_args(argv)
+    try:
+        rc: int = args.fn(args)
+        return rc
+    except ConfigError as exc:
+        for p in exc.problems:
+            print(p, file=sys.stderr)
+        return EX_CONFIG
+    except GatewayError as exc:
+        print(f"gatewayctl: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""`gatewayctl write SEGMENT FIELD=VALUE ...`: a commissioning write that advances the writer sequence.
+
+The fields named are changed, the others keep what the segment holds, all under one hold of the semaphore.
+Then the daemon's report for that writer sequence is awaited, so the technician sees APPLIED, CLAMPED,
+REFUSED or DEVICE_ERROR.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from decimal import Decimal, InvalidOperation
+
+from gatewayd.errors import GatewayError
+from gatewayd.model import Array, Config, CType, Direction, Prim, Result, Scalar, String, StructType, Time, Value
+from gatewayd.shm import client
+from gatewayd.shm.layout import layout_of
+
+EX_USAGE = 64
+EX_TEMPFAIL = 75
+REPORT_WAIT = 2.0
+
+_TRUE = {"1", "true", "on", "yes"}
+_FALSE = {"0", "false", "off", "no"}
+
+
+class ValueSyntax(GatewayError):
+    """A FIELD=VALUE whose value does not parse as the field's type."""
+
+
+def parse_value(ctype: CType, text: str) -> Value:
+    """A command-line value as the field's type: BOOL true/false, ints (0x.. too), floats, strings, a,b,c arrays."""
+    if isinstance(ctype, Scalar):
+        return _scalar(ctype.prim, text)
+    if isinstance(ctype, String):
+        return text
+    if isinstance(ctype, Time):
+        try:
+            d = Decimal(text)
+        except InvalidOperation:
+            raise ValueSyntax(f"{text!r} is not a time in seconds (e.g. 12.5)") from None
+        secs = int(d)
+        return (secs, int((d - secs) * 1_000_000_000))
+    if isinstance(ctype, Array):
+        parts = [p.strip() for p in text.split(",")] if text else []
+        if len(parts) > ctype.count:
+            raise ValueSyntax(f"{len(parts)} elements for an array of {ctype.count}")
+        return tuple(parse_value(ctype.element, p) for p in parts)
+    if isinstance(ctype, StructType):
+        raise ValueSyntax(f"struct {ctype.name}: write its members from ROS; gatewayctl cannot parse structs")
+    raise ValueSyntax(f"unsupported type {ctype!r}")
+
+
+def _scalar(prim: Prim, text: str) -> Value:
+    low = text.strip().lower()
+    if prim is Prim.BOOL:
+        if low in _TRUE:
+            return True
+        if low in _FALSE:
+            return False
+        raise ValueSyntax(f"{text!r} is not a BOOL (true/false, 1/0, on/off)")
+    if prim.is_float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueSyntax(f"{text!r} is not a number") from None
+    if prim is Prim.CHAR and len(text) == 1 and not text.isdigit():
+        return ord(text)
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise ValueSyntax(f"{text!r} is not an integer") from None
+    lo, hi = prim.int_range
+    if not lo <= value <= hi:
+        raise ValueSyntax(f"{value} does not fit {prim.value} ({lo}..{hi})")
+    return value
+
+
+def run(config: Config, segment_name: str, assignments: list[str], wait: float = REPORT_WAIT) -> int:
+    """Parse, write, advance the sequence, await the daemon's verdict; exit 0 for APPLIED/CLAMPED."""
+    found = [s for _, s in config.segments() if s.name == segment_name]
+    if not found:
+        print(f"gatewayctl: no segment {segment_name!r} in {config.path}", file=sys.stderr)
+        return EX_USAGE
+    segment = found[0]
+    if segment.direction is not Direction.TO_DEVICE:
+        print(f"gatewayctl: {segment_name} is a to_ros segment; only to_device segments take commands",
+              file=sys.stderr)
+        return EX_USAGE
+    values: dict[str, Value] = {}
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        if not sep:
+            print(f"gatewayctl: {item!r}: write FIELD=VALUE", file=sys.stderr)
+            return EX_USAGE
+        try:
+            field = segment.field(name)
+        except KeyError:
+            known = ", ".join(f.name for f in segment.fields)
+            print(f"gatewayctl: {segment_name} has no field {name!r} (fields: {known})", file=sys.stderr)
+            return EX_USAGE
+        try:
+            values[name] = parse_value(field.type, text)
+        except ValueSyntax as exc:
+            print(f"gatewayctl: {segment_name}.{name}: {exc}", file=sys.stderr)
+            return EX_USAGE
+        if field.target is None:
+            print(f"note: {segment_name}.{name} has no `to:`; it never reaches the device", file=sys.stderr)
+    layout = layout_of(segment)
+    seq = client.write(segment_name, layout, values)
+    print(f"{segment_name}: wrote {', '.join(values)} as writer seq {seq}")
+    return _await_report(segment_name, layout, seq, wait)
+
+
+def _await_report(name: str, layout: object, seq: int, wait: float) -> int:
+    deadline = time.monotonic() + wait
+    while time.monotonic() < deadline:
+        meta = client.read(name, layout).meta  # type: ignore[arg-type]
+        if meta.applied_seq >= seq and meta.result is not Result.NONE:
+            print(f"{name}: gatewayd reports {meta.result.name} for seq {meta.applied_seq}")
+            return 0 if meta.result in (Result.APPLIED, Result.CLAMPED) else 1
+        time.sleep(0.02)
+    print(f"{name}: no report from gatewayd within {wait:g} s (is it running?)", file=sys.stderr)
+    return EX_TEMPFAIL

@@ -1,0 +1,2 @@
+# nothing but a comment
+# expect: 1:1: the map is empty (it needs buses: and devices:)

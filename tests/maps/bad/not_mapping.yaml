@@ -1,0 +1,4 @@
+# The top level must be a mapping.
+- buses
+- devices
+# expect: 2:1: expected a mapping, got a list

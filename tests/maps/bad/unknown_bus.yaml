@@ -1,0 +1,31 @@
+# Unknown bus kinds and bus references.
+buses:
+  plc: {kind: modbus_tcp, host: 127.0.0.1}
+  arm: {kind: modbus, host: 127.0.0.1}
+  can0: {kind: canopen}
+devices:
+  conveyor:
+    bus: plcc
+    segments:
+      state:
+        direction: to_ros
+        fields:
+          speed: {type: REAL, from: {holding: 10}}
+  robot:
+    bus: arm
+    segments:
+      robot_state:
+        direction: to_ros
+        fields:
+          speed: {type: REAL, from: {holding: 10}}
+  drive:
+    bus: elsewhere
+    segments:
+      drive_state:
+        direction: to_ros
+        fields:
+          speed: {type: REAL, from: {holding: 10}}
+# expect: 4:15: buses.arm.kind: unknown bus kind 'modbus'; known kinds: modbus_tcp (did you mean modbus_tcp?)
+# expect: 5:16: buses.can0.kind: unknown bus kind 'canopen'; known kinds: modbus_tcp
+# expect: 8:10: devices.conveyor.bus: unknown bus 'plcc' (did you mean plc?)
+# expect: 22:10: devices.drive.bus: unknown bus 'elsewhere' (buses: arm, can0, plc)
