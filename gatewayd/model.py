@@ -13,8 +13,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
-
+from typing import TypeAlias
 
 # ---------------------------------------------------------------------------------------------------------------
 # C / IEC 61131-3 types
@@ -142,7 +141,7 @@ class StructType:
     span: int = 0
 
 
-CType = Union[Scalar, String, Time, Array, StructType]
+CType: TypeAlias = Scalar | String | Time | Array | StructType
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -277,7 +276,7 @@ class WriteFc(enum.Enum):
 
 # A field value in Python: bool/int/float for scalars, str for STRING, (secs, nsecs) for Time, a tuple for an
 # array, a mapping for a struct.
-Value = Union[bool, int, float, str, tuple["Value", ...], Mapping[str, "Value"]]
+Value: TypeAlias = bool | int | float | str | tuple["Value", ...] | Mapping[str, "Value"]
 
 
 @dataclass(frozen=True, slots=True)

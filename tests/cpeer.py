@@ -203,9 +203,7 @@ class Peer:
                     stream.close()
 
 
-def start_peer(
-    binary: Path, name: str, mode: str = "serve", *, keep: bool = False, user: str | None = None
-) -> Peer:
+def start_peer(binary: Path, name: str, mode: str = "serve", *, keep: bool = False, user: str | None = None) -> Peer:
     """Start `serve` (answers commands) or `hold` (takes the semaphore); returns once it says ready/held."""
     cmd = [str(binary), *(["--keep"] if keep else []), "--name", name, mode]
     process = subprocess.Popen(

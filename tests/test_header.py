@@ -55,7 +55,7 @@ devices:
         fields:
           packing_done:   {type: BOOL, to: {coil: 5}, once: true, safe: false}
           speed_setpoint: {type: REAL, to: {holding: 40, encoding: float32}, min: 0, max: 2.5, on_range: clamp, safe: 0}
-"""  # noqa: E501 -- the issue's example map, verbatim
+"""
 
 
 def issue_config() -> Config:
@@ -148,9 +148,7 @@ def test_names_c_cannot_spell_are_refused(bad: str) -> None:
 def test_sidecar_header_compiles_as_c_and_cxx(tmp_path: Path) -> None:
     """gatewayd_meta.h, shipped with the package, is valid C11 and C++11 and its own asserts hold."""
     header = Path(meta.__file__).with_name("gatewayd_meta.h")
-    source = (
-        f'#include "{header}"\nint main(void) {{ return sizeof(struct gatewayd_meta) != GATEWAYD_META_SIZE; }}\n'
-    )
+    source = f'#include "{header}"\nint main(void) {{ return sizeof(struct gatewayd_meta) != GATEWAYD_META_SIZE; }}\n'
     for cxx in (False, True):
         built = compile_c(tmp_path, source, cxx=cxx)
         assert built.returncode == 0, built.stderr

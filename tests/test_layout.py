@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import platform
 import struct
 import subprocess
 import zlib
@@ -15,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gatewayd.codegen.header import render_header
+from gatewayd.errors import SegmentError
 from gatewayd.model import (
     Array,
     Config,
@@ -333,9 +335,16 @@ def test_bad_values_name_the_field() -> None:
 
 
 def test_this_host_abi_is_accepted() -> None:
-    """x86_64/aarch64/armhf align double to 8 in structs; check_abi accepts them (and refuses i386)."""
+    """x86_64/aarch64/armhf align double to 8 in structs: check_abi accepts this host."""
     assert struct.calcsize("@cd") == 16
     check_abi()
+
+
+def test_i386_abi_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    """On an i386-style ABI (double aligned to 4 in structs) segments are refused with a SegmentError."""
+    monkeypatch.setattr(platform, "machine", lambda: "i686")
+    with pytest.raises(SegmentError, match="aligns 8-byte types differently"):
+        check_abi()
 
 
 def test_nested_struct_and_arrays_pack_where_c_puts_them() -> None:

@@ -252,7 +252,7 @@ async def test_peer_exit_unlinks_then_check_recreates_and_republishes(peers: dic
         assert seg.check() is True
         assert seg.check() is False
     assert seg.stats.recreations == 1
-    assert [e["event"] for e in logs] == ["segment_recreated"]
+    assert [(e["event"], e["segment"]) for e in logs] == [("segment_recreated", name)]
     assert all(p.exists() for p in files(name))
     assert cpeer.read_once(peers["gwt_state"], name, keep=True)[1] == data
     assert meta_of(name).seq == 1
@@ -487,9 +487,7 @@ def test_peer_first_creates_0700_then_daemon_opens(peers: dict[str, Path], name:
     assert stat.S_IMODE(files(name)[2].stat().st_mode) == 0o660
     data = seg_spec_layout.pack(VALUES)
     assert seg.try_publish(data, Quality.GOOD)
-    fields, raw = cpeer.parse_read(
-        cpeer.run_peer(peers["gwt_state"], name, "read", keep=True, user="nobody").stdout
-    )
+    fields, raw = cpeer.parse_read(cpeer.run_peer(peers["gwt_state"], name, "read", keep=True, user="nobody").stdout)
     assert raw == data and fields["label"] == "belt one"
     seg.close()
 

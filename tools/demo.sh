@@ -9,10 +9,11 @@ MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
-sim_pid=""; gw_pid=""
+sim_pid=""; gw_pid=""; hold_pid=""
 
 cleanup() {
   trap - EXIT INT TERM
+  [ -n "$hold_pid" ] && kill -TERM "$hold_pid" 2>/dev/null && wait "$hold_pid" 2>/dev/null
   [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
   [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
   "$BIN/gatewayctl" --config "$MAP" clean >/dev/null
@@ -34,8 +35,11 @@ for _ in $(seq 100); do
   sleep 0.1
 done
 
-# Commission the belt as a technician would: a setpoint written into the command segment reaches the PLC.
-"$BIN/gatewayctl" --config "$MAP" write conveyor_cmd speed_setpoint=1.2
+# Commission the belt as a technician would: hold a setpoint in the deadman-guarded command segment (the
+# sequence keeps advancing, like a hold-to-run button); the PLC ramps the belt to it. Released at the end,
+# the deadman writes the safe values and the belt stops.
+"$BIN/gatewayctl" --config "$MAP" write conveyor_cmd speed_setpoint=1.2 --hold >"$run/hold.log" 2>&1 &
+hold_pid=$!
 echo "gatewayd is running (pid $gw_pid). Showing 'gatewayctl dump conveyor --watch'; Ctrl-C stops the demo."
 if [ "$DEMO_SECONDS" -gt 0 ]; then
   timeout --foreground "$DEMO_SECONDS" "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch

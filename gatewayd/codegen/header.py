@@ -155,9 +155,7 @@ def _struct_types(config: Config) -> list[StructType]:
                 raise ValueError(f"two different struct types are both named {t.name!r}")
     clash = seen.keys() & {s.name for _, s in config.segments()}
     if clash:
-        raise ValueError(
-            f"{sorted(clash)[0]!r} names both a struct type and a segment: C has one struct namespace"
-        )
+        raise ValueError(f"{sorted(clash)[0]!r} names both a struct type and a segment: C has one struct namespace")
     return list(seen.values())
 
 

@@ -94,7 +94,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def cmd_write(args: argparse.Namespace) -> int:
     """Write fields of a to_device segment and advance its writer sequence (commissioning)."""
-    return write.run(_load(args), args.segment, args.assignments)
+    return write.run(_load(args), args.segment, args.assignments, hold=args.hold)
 
 
 def cmd_clean(args: argparse.Namespace) -> int:
@@ -139,6 +139,8 @@ def parser() -> argparse.ArgumentParser:
     sp = add("write", cmd_write, "write FIELD=VALUE into a to_device segment, advancing its sequence")
     sp.add_argument("segment")
     sp.add_argument("assignments", nargs="+", metavar="FIELD=VALUE")
+    sp.add_argument("--hold", type=float, nargs="?", const=0.0, default=None, metavar="SECONDS",
+                    help="keep advancing the sequence (hold-to-run) for SECONDS, or until Ctrl-C")
     add("clean", cmd_clean, "unlink a map's segments").add_argument("file", nargs="?")
     add("doctor", cmd_doctor, "check users, modes and groups").add_argument("file", nargs="?")
     return p

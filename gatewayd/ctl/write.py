@@ -7,6 +7,7 @@ REFUSED or DEVICE_ERROR.
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from decimal import Decimal, InvalidOperation
@@ -14,7 +15,7 @@ from decimal import Decimal, InvalidOperation
 from gatewayd.errors import GatewayError
 from gatewayd.model import Array, Config, CType, Direction, Prim, Result, Scalar, String, StructType, Time, Value
 from gatewayd.shm import client
-from gatewayd.shm.layout import layout_of
+from gatewayd.shm.layout import Layout, layout_of
 
 EX_USAGE = 64
 EX_TEMPFAIL = 75
@@ -76,8 +77,18 @@ def _scalar(prim: Prim, text: str) -> Value:
     return value
 
 
-def run(config: Config, segment_name: str, assignments: list[str], wait: float = REPORT_WAIT) -> int:
-    """Parse, write, advance the sequence, await the daemon's verdict; exit 0 for APPLIED/CLAMPED."""
+def run(
+    config: Config,
+    segment_name: str,
+    assignments: list[str],
+    wait: float = REPORT_WAIT,
+    hold: float | None = None,
+) -> int:
+    """Parse, write, advance the sequence, await the daemon's verdict; exit 0 for APPLIED/CLAMPED.
+
+    `hold` (seconds, 0 = until interrupted) keeps re-writing and advancing the sequence, like holding a jog
+    button: on a deadman-guarded segment the command stands only while it is held.
+    """
     found = [s for _, s in config.segments() if s.name == segment_name]
     if not found:
         print(f"gatewayctl: no segment {segment_name!r} in {config.path}", file=sys.stderr)
@@ -109,13 +120,39 @@ def run(config: Config, segment_name: str, assignments: list[str], wait: float =
     layout = layout_of(segment)
     seq = client.write(segment_name, layout, values)
     print(f"{segment_name}: wrote {', '.join(values)} as writer seq {seq}")
-    return _await_report(segment_name, layout, seq, wait)
+    rc = _await_report(segment_name, layout, seq, wait)
+    if hold is None:
+        if segment.deadman is not None:
+            print(f"note: {segment_name} has a {segment.deadman * 1000:g} ms deadman: gatewayd writes its safe "
+                  "values once the sequence stops advancing; use --hold to keep the command", file=sys.stderr)
+        return rc
+    return _hold(segment_name, layout, values, hold, segment.deadman)
 
 
-def _await_report(name: str, layout: object, seq: int, wait: float) -> int:
+def _hold(name: str, layout: Layout, values: dict[str, Value], seconds: float, deadman: float | None) -> int:
+    period = min(0.1, deadman / 4) if deadman else 0.1
+    end = time.monotonic() + seconds if seconds > 0 else None
+    print(f"{name}: holding (advancing the writer sequence every {period * 1000:g} ms); Ctrl-C releases",
+          file=sys.stderr)
+    signal.signal(signal.SIGTERM, _interrupt)  # a supervisor's TERM releases the hold like Ctrl-C does
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(period)
+            client.write(name, layout, values)
+    except KeyboardInterrupt:
+        pass
+    print(f"{name}: released; the deadman (if any) now takes over", file=sys.stderr)
+    return 0
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _await_report(name: str, layout: Layout, seq: int, wait: float) -> int:
     deadline = time.monotonic() + wait
     while time.monotonic() < deadline:
-        meta = client.read(name, layout).meta  # type: ignore[arg-type]
+        meta = client.read(name, layout).meta
         if meta.applied_seq >= seq and meta.result is not Result.NONE:
             print(f"{name}: gatewayd reports {meta.result.name} for seq {meta.applied_seq}")
             return 0 if meta.result in (Result.APPLIED, Result.CLAMPED) else 1

@@ -122,6 +122,10 @@ class CommandTracker:
                 self._desired[f.name] = value
         return writes
 
+    def rebaseline(self) -> None:
+        """The segment was re-created by a peer: take its next content as a new baseline, not as a command."""
+        self._started = False
+
     def forget(self, name: str) -> None:
         """A level command was refused: do not replay it after a reconnect."""
         self._desired.pop(name, None)

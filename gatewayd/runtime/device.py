@@ -16,7 +16,7 @@ from gatewayd.codecs.modbus import decode, encode, plan_reads, plan_writes
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Device, Direction, Quality, Result, Segment, ShmSettings, Value
 from gatewayd.runtime.commands import CommandTracker
-from gatewayd.runtime.link import BusLink
+from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
 
@@ -118,6 +118,8 @@ class DeviceTask:
                 try:
                     if slot.shm.check():
                         self._log.warning("segment re-created", segment=slot.segment.name)
+                        if slot.tracker is not None:
+                            slot.tracker.rebaseline()  # a peer's fresh (zeroed) segment is not a command
                 except SegmentError as exc:
                     self._log.error("segment lost", segment=slot.segment.name, error=str(exc))
                     slot.shm.close()
@@ -169,8 +171,8 @@ class DeviceTask:
         except TransportError as exc:
             if isinstance(exc, DeviceTimeout):
                 self.stats.timeouts += 1
-            if not isinstance(exc, DeviceTimeout) or not self.link.up:
-                await self.link.lost()
+            if not isinstance(exc, LinkDown) and (not isinstance(exc, DeviceTimeout) or not self.link.up):
+                await self.link.lost(str(exc))
             await self._failed(Quality.COMM_LOST, exc)
         else:
             self._ok()

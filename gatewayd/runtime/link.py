@@ -15,6 +15,10 @@ from gatewayd.types import RegisterDriver
 log = structlog.get_logger()
 
 
+class LinkDown(TransportError):
+    """The link is down and `ensure()` did not (or may not yet) bring it back; the backoff is already running."""
+
+
 @dataclass(slots=True)
 class LinkStats:
     """Counters of one bus link, for `gatewayctl status`."""
@@ -34,6 +38,7 @@ class BusLink:
         self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
         self._retry_at = 0.0
         self._was_up = False
+        self.last_error = f"bus {bus.name}: not connected yet"
         self.generation = 0  # advances on every successful connect, so devices can see a reconnect
 
     @property
@@ -46,12 +51,12 @@ class BusLink:
             return
         now = time.monotonic()
         if now < self._retry_at:
-            raise TransportError(f"bus {self.bus.name}: reconnect in {self._retry_at - now:.2f}s")
+            raise LinkDown(f"{self.last_error}; next reconnect attempt in {self._retry_at - now:.2f}s")
         try:
             await self.driver.connect()
-        except TransportError:
-            self._fail()
-            raise
+        except TransportError as exc:
+            self._fail(str(exc))
+            raise LinkDown(str(exc)) from exc
         self._backoff.reset()
         self.stats.connects += 1
         if self._was_up:
@@ -60,12 +65,13 @@ class BusLink:
         self.generation += 1
         log.info("bus connected", bus=self.bus.name, generation=self.generation)
 
-    async def lost(self) -> None:
+    async def lost(self, reason: str) -> None:
         """A request failed with a transport error: drop the connection and start backing off."""
         await self.driver.close()
-        self._fail()
+        self._fail(reason)
 
-    def _fail(self) -> None:
+    def _fail(self, reason: str) -> None:
+        self.last_error = reason
         self.stats.failures += 1
         self._retry_at = time.monotonic() + self._backoff.next_delay()
 

@@ -104,6 +104,8 @@ class SegmentClient:
             want = os.fstat(self._data.fd).st_size if size is None else size
             data = os.pread(self._data.fd, want, 0)
             raw = os.pread(self._meta.fd, sidecar.SIZE, 0) if self._meta is not None else b""
+        except OSError as e:
+            raise SegmentError(f"segment {self._name}: cannot read it: {e}") from e
         finally:
             if held is not None:
                 held.release()
@@ -117,9 +119,13 @@ class SegmentClient:
 
         Refuses a segment whose size or sidecar layout hash differs from `layout` (the map and the running
         daemon disagree), and a segment without a gatewayd sidecar (no daemon would act on the command).
+        ValueError for a field the layout has not, or a value its type cannot hold.
         """
         if self._meta is None or self._sem is None:
             raise SegmentError(f"segment {self._name} has no gatewayd sidecar: is gatewayd running this map?")
+        unknown = [n for n in values if n not in {s.name for s in layout.slots}]
+        if unknown:
+            raise ValueError(f"{layout.name} has no field {unknown[0]!r}")
         patch = layout.pack(values)  # validates every value before anything is written
         slots = [layout.slot(name) for name in values]
         held = self._take(timeout)
@@ -132,6 +138,8 @@ class SegmentClient:
             seq = current.writer_seq + 1
             os.pwrite(self._data.fd, bytes(data), 0)
             os.pwrite(self._meta.fd, sidecar.pack_writer(os.getpid(), seq, time.time_ns()), sidecar.WRITER_OFFSET)
+        except OSError as e:
+            raise SegmentError(f"segment {self._name}: cannot write it: {e}") from e
         finally:
             held.release()
         return seq

@@ -114,9 +114,7 @@ def pack_writer(pid: int, seq: int, wall_ns: int) -> bytes:
 
 def pack(meta: Meta) -> bytes:
     """The whole sidecar, reserved bytes zero."""
-    return (
-        pack_daemon(meta) + pack_writer(meta.writer_pid, meta.writer_seq, meta.writer_wall_ns) + bytes(_RESERVED)
-    )
+    return pack_daemon(meta) + pack_writer(meta.writer_pid, meta.writer_seq, meta.writer_wall_ns) + bytes(_RESERVED)
 
 
 def unpack(data: bytes) -> Meta:

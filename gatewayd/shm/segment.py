@@ -9,9 +9,7 @@ truncated objects and re-creates them. The daemon never unlinks anything; `gatew
 
 from __future__ import annotations
 
-import grp
 import os
-import pwd
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,11 +18,12 @@ from typing import TypeVar
 import posix_ipc
 import structlog
 
-from gatewayd.errors import PermissionProblem, SegmentError
+from gatewayd.errors import SegmentError
 from gatewayd.model import Direction, Quality, Result, ShmSettings
 from gatewayd.shm import meta as sidecar
+from gatewayd.shm import objects
 from gatewayd.shm.layout import Layout, check_abi
-from gatewayd.shm.sem import Held, open_semaphore, sem_path, shm_path, take, take_back_overposts, try_take
+from gatewayd.shm.sem import Held, sem_path, shm_path, take, take_back_overposts, try_take
 
 _T = TypeVar("_T")
 
@@ -74,7 +73,7 @@ class Segment:
         self._stats = SegmentStats()
         self._log = structlog.get_logger().bind(segment=layout.name)
         self._h: _Handles | None = None
-        self._gid: int | None = None
+        self._access_cache: objects.Access | None = None
         self._pid = os.getpid()
         # Bytes 0..23 of the sidecar, by quality code: only the quality changes among them.
         self._heads = {q: sidecar.pack_head(direction, q, layout.hash, layout.size, self._pid) for q in Quality}
@@ -126,7 +125,6 @@ class Segment:
         if self._h is not None:
             return
         check_abi()
-        self._gid = _group_id(self._settings.group)
         sem, _ = self._open_sem()
         try:
             data, _ = self._open_shm(self.name, self._layout.size)
@@ -138,69 +136,30 @@ class Segment:
         except BaseException:
             sem.close()
             raise
-        self._h = _Handles(sem, _inode(sem_path(self.name)), data, meta)
+        self._h = _Handles(sem, objects.inode(sem_path(self.name)), data, meta)
         self._restore_writer = not self._adopt_meta(meta_created)
         self._restore_daemon = True  # our pid, NOT_YET and a fresh heartbeat, at the first chance
         self._flush_now()
 
     def _open_sem(self) -> tuple[posix_ipc.Semaphore, bool]:
-        path = sem_path(self.name)
-        try:
-            sem, created = open_semaphore(self.name, self._settings.mode)
-        except posix_ipc.PermissionsError as e:
-            raise PermissionProblem(_permission_message(self.name, str(path))) from e
-        except posix_ipc.Error as e:
-            raise SegmentError(f"segment {self.name}: cannot open semaphore {path}: {e}") from e
-        self._apply_permissions(str(path), None)
-        return sem, created
+        return objects.open_sem(self.name, self._access(), self._log)
 
     def _open_shm(self, name: str, size: int) -> tuple[posix_ipc.SharedMemory, bool]:
-        """Open or create one shm object, sized and with our mode/group; (object, created)."""
-        path = shm_path(name)
-        try:
-            shm, created = _open_or_create(name, self._settings.mode)
-        except posix_ipc.PermissionsError as e:
-            raise PermissionProblem(_permission_message(self.name, str(path))) from e
-        except posix_ipc.Error as e:
-            raise SegmentError(f"segment {self.name}: cannot open {path}: {e}") from e
-        try:
-            have = os.fstat(shm.fd).st_size
-            if have != size:
-                if have and not created:
-                    self._log.warning("segment_size_mismatch", path=str(path), size=have, expected=size)
-                os.ftruncate(shm.fd, size)
-        except OSError as e:
-            shm.close_fd()
-            raise SegmentError(f"segment {self.name}: cannot size {path} to {size} bytes: {e}") from e
-        self._apply_permissions(str(path), shm.fd)
-        return shm, created
+        return objects.open_shm(self.name, name, size, self._access(), self._log)
 
-    def _apply_permissions(self, path: str, fd: int | None) -> None:
-        """fchmod/fchown (chmod/chown for the semaphore) to the map's mode and group, whatever the umask."""
-        target: int | str = path if fd is None else fd
-        st = os.stat(target)
-        mode = self._settings.mode & 0o7777
-        try:
-            if st.st_mode & 0o7777 != mode:
-                os.chmod(target, mode)
-            if self._gid is not None and st.st_gid != self._gid:
-                os.chown(target, -1, self._gid)
-        except PermissionError as e:
-            # We can use it (we opened it read-write) but do not own it: carry on with what is there.
-            self._log.warning(
-                "segment_permissions_kept",
-                path=path,
-                owner=_owner(st.st_uid),
-                mode=f"{st.st_mode & 0o7777:04o}",
-                wanted=f"{mode:04o}",
-                error=str(e),
-            )
+    def _access(self) -> objects.Access:
+        if self._access_cache is None:
+            self._access_cache = objects.Access.of(self._settings)
+        return self._access_cache
 
     def _adopt_meta(self, created: bool) -> bool:
         """Continue the sequence and keep the writer's part of a sidecar a previous daemon left; True if so."""
         if created:
             return False
-        raw = os.pread(self._handles().meta_fd, sidecar.SIZE, 0).ljust(sidecar.SIZE, b"\0")
+        try:
+            raw = os.pread(self._handles().meta_fd, sidecar.SIZE, 0).ljust(sidecar.SIZE, b"\0")
+        except OSError:
+            return False
         old = sidecar.unpack(raw)
         if not old.valid or old.layout_hash != self._layout.hash or old.direction is not self._direction:
             return False
@@ -236,7 +195,7 @@ class Segment:
             self._seq += 1
             self._update_mono = now = time.monotonic_ns()
             self._update_wall = time.time_ns() if stamp_ns is None else stamp_ns
-            self._write_daemon(now)
+            self._write_daemon(now, h.meta_fd)
         except OSError as e:
             raise SegmentError(f"segment {self.name}: {e}") from e
         finally:
@@ -314,7 +273,7 @@ class Segment:
         self._update_mono = time.monotonic_ns()
         self._update_wall = time.time_ns() if stamp_ns is None else stamp_ns
 
-    def _write_daemon(self, beat: int | None = None) -> None:
+    def _write_daemon(self, beat: int | None = None, fd: int | None = None) -> None:
         """Write the daemon's part of the sidecar (bytes 0..67), with a fresh heartbeat (now unless `beat`)."""
         self._restore_daemon = False
         tail = sidecar.DAEMON_TAIL.pack(
@@ -325,7 +284,7 @@ class Segment:
             self._applied_seq,
             self._result,
         )
-        os.pwrite(self._handles().meta_fd, self._heads[self._quality] + tail, 0)
+        os.pwrite(self._handles().meta_fd if fd is None else fd, self._heads[self._quality] + tail, 0)
 
     # -----------------------------------------------------------------------------------------------------------
     # locking
@@ -371,15 +330,21 @@ class Segment:
         Raises PermissionProblem if a peer re-created an object that this process cannot open; the old
         handles stay in place, and the next call tries again.
         """
+        try:
+            return self._check()
+        except OSError as e:
+            raise SegmentError(f"segment {self.name}: cannot check or repair it: {e}") from e
+
+    def _check(self) -> bool:
         h = self._h
         if h is None:
             return False
         repairs: list[str] = []
-        sem_ino = _inode(sem_path(self.name))
+        sem_ino = objects.inode(sem_path(self.name))
         if sem_ino is None or sem_ino != h.sem_ino:
             sem, created = self._open_sem()
             h.sem.close()
-            h.sem, h.sem_ino = sem, _inode(sem_path(self.name))
+            h.sem, h.sem_ino = sem, objects.inode(sem_path(self.name))
             repairs.append("semaphore " + ("re-created" if created else "replaced by a peer"))
         data = self._check_shm(h.data, self.name, self._layout.size, repairs)
         if data is not None:
@@ -399,7 +364,7 @@ class Segment:
     ) -> posix_ipc.SharedMemory | None:
         """The re-opened object if `name` no longer names `shm`; fixes its size in place otherwise."""
         st = os.fstat(shm.fd)
-        ino = _inode(shm_path(name))
+        ino = objects.inode(shm_path(name))
         is_data = name == self.name
         if ino == st.st_ino:
             if st.st_size == size:
@@ -457,62 +422,3 @@ class Segment:
         if self._h is None:
             raise SegmentError(f"segment {self.name} is not open")
         return self._h
-
-
-def _open_or_create(name: str, mode: int) -> tuple[posix_ipc.SharedMemory, bool]:
-    """Create `name` exclusively, else open the existing one without O_CREAT (fs.protected_regular allows)."""
-    for _ in range(8):  # a peer may unlink between our two attempts; try again
-        try:
-            return posix_ipc.SharedMemory("/" + name, posix_ipc.O_CREX, mode, 0), True
-        except posix_ipc.ExistentialError:
-            pass
-        try:
-            return posix_ipc.SharedMemory("/" + name, 0), False
-        except posix_ipc.ExistentialError:
-            pass
-    raise SegmentError(f"{shm_path(name)} keeps appearing and vanishing")
-
-
-def _inode(path: object) -> int | None:
-    try:
-        return os.stat(str(path)).st_ino
-    except FileNotFoundError:
-        return None
-
-
-def _group_id(group: str | None) -> int | None:
-    if group is None:
-        return None
-    if group.isdigit():
-        return int(group)
-    try:
-        return grp.getgrnam(group).gr_gid
-    except KeyError:
-        raise SegmentError(
-            f"group {group!r} (gateway.shm.group) does not exist: create it (groupadd {group}) or change the map"
-        ) from None
-
-
-def _owner(uid: int) -> str:
-    try:
-        return pwd.getpwuid(uid).pw_name
-    except KeyError:
-        return str(uid)
-
-
-def _permission_message(segment: str, path: str) -> str:
-    """What PermissionProblem says: who owns the object, and what to do about it."""
-    try:
-        st = os.stat(path)
-        found = f"it exists, owned by {_owner(st.st_uid)} with mode {st.st_mode & 0o7777:04o}"
-    except OSError:
-        found = "it exists"
-    return (
-        f"segment {segment}: cannot open {path}: {found}, and user {_owner(os.geteuid())} may not use it. "
-        "A ROS node (robin_bridge creates segments with mode 0700) probably started before gatewayd. "
-        "Start gatewayd before the ROS nodes (its systemd unit orders itself so), or run gatewayd and the "
-        "ROS nodes as one user; then remove the stale objects with `gatewayctl clean`. Note that with "
-        "fs.protected_regular >= 1 (Debian 12 sets 2) an unmodified robin_bridge, which opens with O_CREAT, "
-        "cannot open segments owned by another non-root user either: with robin_bridge, run gatewayd as the "
-        "ROS user (docs/install.md)."
-    )

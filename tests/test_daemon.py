@@ -1,0 +1,337 @@
+"""gatewayd end to end: a real daemon process, real pymodbus servers, gcc-built robin_bridge-style C peers."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gatewayd.codegen.header import render_header
+from gatewayd.model import Encoding, Register, Table
+from gatewayd.shm import client
+from gatewayd.shm.layout import layout_of
+from tests import cpeer
+from tests.rig import REPO, Rig, until
+from tools.sim.server import SimServer
+
+pytestmark = pytest.mark.skipif(not cpeer.gcc_available(), reason="needs gcc for the C peers")
+
+MAP = """
+gateway:
+  shm: {{mode: "0660", group: null, lock_timeout: 50ms}}
+buses:
+  plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+  other: {{kind: modbus_tcp, host: 127.0.0.1, port: {other}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+devices:
+  conveyor:
+    bus: plc
+    unit_id: 1
+    poll: 50ms
+    segments:
+      state_{sfx}:
+        direction: to_ros
+        fields:
+          part_present:   {{type: BOOL,  from: {{coil: 0}}}}
+          belt_speed:     {{type: REAL,  from: {{holding: 10, encoding: float32, word_order: big}}, unit: m/s}}
+          parts_count:    {{type: UDINT, from: {{input: 4, encoding: uint32}}}}
+          temperature:    {{type: LREAL, from: {{holding: 20, encoding: int16}}, scale: 0.1, offset: -40, unit: degC}}
+          label:          {{type: "STRING[16]", from: {{holding: 30, count: 8}}}}
+      cmd_{sfx}:
+        direction: to_device
+        deadman: {deadman}
+        fields:
+          packing_done:   {{type: BOOL, to: {{coil: 5}}, once: true, safe: false}}
+          pulse:          {{type: BOOL, to: {{coil: 6}}, once: true}}
+          speed_setpoint: {{type: REAL, to: {{holding: 40, encoding: float32}}, min: 0, max: 2.5, on_range: clamp, safe: 0}}
+          mode:           {{type: UINT, to: {{holding: 50}}, min: 0, max: 3, on_range: refuse}}
+  meter:
+    bus: other
+    unit_id: 1
+    poll: 50ms
+    segments:
+      meter_{sfx}:
+        direction: to_ros
+        fields:
+          energy: {{type: UDINT, from: {{input: 0, encoding: uint32}}}}
+"""
+
+BELT = Register(Table.HOLDING, 10, Encoding.FLOAT32)
+COUNT = Register(Table.INPUT, 4, Encoding.UINT32)
+TEMP = Register(Table.HOLDING, 20, Encoding.INT16)
+LABEL = Register(Table.HOLDING, 30, Encoding.STRING, count=8)
+SETPOINT = Register(Table.HOLDING, 40, Encoding.FLOAT32)
+MODE = Register(Table.HOLDING, 50, Encoding.UINT16)
+PART = Register(Table.COIL, 0, Encoding.BIT)
+PACKING = Register(Table.COIL, 5, Encoding.BIT)
+PULSE = Register(Table.COIL, 6, Encoding.BIT)
+ENERGY = Register(Table.INPUT, 0, Encoding.UINT32)
+
+
+@pytest.fixture
+async def servers():
+    async with SimServer() as plc, SimServer() as other:
+        yield plc, other
+
+
+def _rig(tmp_path: Path, servers: tuple[SimServer, SimServer], deadman: str = "300ms") -> Rig:
+    plc, other = servers
+    return Rig(tmp_path, MAP, plc=plc.port, other=other.port, deadman=deadman)
+
+
+async def _peer(rig: Rig, tmp_path: Path, base: str) -> Path:
+    """Build the C peer off the loop (gcc takes longer than the daemon's request timeout)."""
+    header = tmp_path / "structs.h"
+    header.write_text(render_header(rig.config))
+    segment = next(s for _, s in rig.config.segments() if s.name == rig.name(base))
+    return await asyncio.to_thread(cpeer.build_peer, tmp_path, header, layout_of(segment))
+
+
+async def at(server: SimServer, register: Register, value: object) -> bool:
+    """Whether the server's register holds `value` now."""
+    return await server.get(register) == value
+
+
+def _good(rig: Rig, device: str, base: str, after: int = 0) -> bool:
+    seg = rig.segment(device, base)
+    return bool(seg["quality"] == "GOOD" and seg["seq"] > after)
+
+
+@pytest.mark.timeout(60)
+async def test_values_reach_unmodified_robin_reader_and_daemon_reattaches(tmp_path, servers) -> None:
+    """A robin_bridge-style C reader sees the device's values; after it unlinks on exit, the daemon re-creates."""
+    plc, _ = servers
+    await plc.set(PART, True)
+    await plc.set(BELT, 1.25)
+    await plc.set(COUNT, 123456)
+    await plc.set(TEMP, 650)
+    await plc.set(LABEL, "BELT-A")
+    async with _rig(tmp_path, servers) as rig:
+        peer = await _peer(rig, tmp_path, "state")
+        await until(lambda: _good(rig, "conveyor", "state"), what="first GOOD sample")
+        fields, raw = cpeer.read_once(peer, rig.name("state"))  # unlinks data + semaphore on exit
+        assert fields["part_present"] == "1"
+        assert float(fields["belt_speed"]) == 1.25
+        assert fields["parts_count"] == "123456"
+        assert float(fields["temperature"]) == pytest.approx(25.0)
+        assert fields["label"] == "BELT-A"
+        # The C reader's bytes are exactly what the layout packs.
+        layout = layout_of(rig.config.device("conveyor").segments[0])
+        assert layout.unpack(raw)["parts_count"] == 123456
+        assert not os.path.exists(f"/dev/shm/{rig.name('state')}")
+        await until(lambda: os.path.exists(f"/dev/shm/{rig.name('state')}"), 2.0, "re-created segment")
+        await plc.set(COUNT, 7)
+        await until(lambda: rig.segment("conveyor", "state")["fields"]["parts_count"]["value"] == 7,
+                    what="new values in the re-created segment")
+        fields, _ = cpeer.read_once(peer, rig.name("state"), keep=True)
+        assert fields["parts_count"] == "7"
+
+
+@pytest.mark.timeout(60)
+async def test_robin_writer_commands_reach_device_clamped_and_refused(tmp_path, servers) -> None:
+    """An unmodified ROBIN writer (no sequence) commands by changing content; clamp and refuse apply."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        peer = await _peer(rig, tmp_path, "cmd")
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.5, "mode": 2}, keep=True)
+        await until(lambda: at(plc, SETPOINT, 1.5), what="setpoint 1.5 at the PLC")
+        assert await plc.get(MODE) == 2
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 9.0, "mode": 7}, keep=True)
+        await until(lambda: at(plc, SETPOINT, 2.5), what="setpoint clamped to 2.5")
+        await until(lambda: rig.segment("conveyor", "cmd")["result"] == "REFUSED", what="REFUSED reported")
+        assert await plc.get(MODE) == 2  # the refused mode never reached the device
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["segments"][rig.name("cmd")]["deadman"] == "unarmed"
+
+
+@pytest.mark.timeout(60)
+async def test_gatewayctl_write_applies_then_deadman_writes_safe(tmp_path, servers) -> None:
+    """gatewayctl write advances the sequence: APPLIED; when it stops advancing, the deadman fires."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        rc = await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=2.0")
+        assert rc.returncode == 0, rc.stderr
+        assert "APPLIED" in rc.stdout
+        # 300 ms without an advance: safe value 0 goes out.
+        await until(lambda: at(plc, SETPOINT, 0.0), 3.0, "deadman safe value")
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["segments"][rig.name("cmd")]["deadman"] == "fired"
+        assert any(e.get("event") == "deadman fired" for e in rig.events())
+
+
+async def _ctl(rig: Rig, *args: str) -> subprocess.CompletedProcess[str]:
+    """Run gatewayctl without blocking the loop that serves the simulated devices."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "gatewayd.ctl.main", "--config", str(rig.map_path), *args,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=REPO,
+    )
+    out, err = await asyncio.wait_for(proc.communicate(), 20)
+    assert proc.returncode is not None
+    return subprocess.CompletedProcess(args, proc.returncode, out.decode(), err.decode())
+
+
+@pytest.mark.timeout(60)
+async def test_hold_keeps_command_against_deadman(tmp_path, servers) -> None:
+    """`write --hold` keeps the sequence advancing, so the deadman does not fire while held."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        rc = await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=1.0", "--hold", "1.0")
+        assert rc.returncode == 0, rc.stderr
+        # Held for 1 s with a 300 ms deadman; the value stood until release.
+        seg = rig.segment("conveyor", "cmd")
+        assert seg["writer_seq"] >= 5
+        assert not any(e.get("event") == "deadman fired" for e in rig.events())
+        await until(lambda: at(plc, SETPOINT, 0.0), 3.0, "safe value after release")
+
+
+@pytest.mark.timeout(60)
+async def test_sigterm_writes_safe_values_and_keeps_segments(tmp_path, servers) -> None:
+    """SIGTERM: safe values reach the device, segments stay (never unlinked), exit status 0."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers, deadman="10s") as rig:
+        peer = await _peer(rig, tmp_path, "cmd")
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.0}, keep=True)
+        await until(lambda: at(plc, SETPOINT, 1.0), what="setpoint at the PLC")
+        assert await rig.stop() == 0
+        assert await plc.get(SETPOINT) == 0.0
+        for base in ("state", "cmd"):
+            assert os.path.exists(f"/dev/shm/{rig.name(base)}")
+            assert os.path.exists(f"/dev/shm/sem.{rig.name(base)}")
+        assert rig.segment("conveyor", "state")["quality"] == "COMM_LOST"
+
+
+@pytest.mark.timeout(60)
+async def test_startup_content_is_not_a_command_and_safe_goes_first(tmp_path, servers) -> None:
+    """What a segment holds at startup is not sent; safe values are written before anything else."""
+    plc, _ = servers
+    rig = _rig(tmp_path, servers)
+    # A leftover command from an earlier run, as a ROS node would have left it.
+    peer = await _peer(rig, tmp_path, "cmd")
+    cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 2.2, "mode": 1}, keep=True)
+    await plc.set(SETPOINT, 1.7)
+    try:
+        async with rig:
+            await until(lambda: _good(rig, "conveyor", "state", after=5), what="several polls")
+            assert await plc.get(SETPOINT) == 0.0  # the safe value, not the stale 2.2
+            assert await plc.get(MODE) == 0
+    finally:
+        rig.clean()
+
+
+@pytest.mark.timeout(60)
+async def test_server_restart_comm_lost_then_recovery_replays_level_not_once(tmp_path, servers) -> None:
+    """A PLC restart: COMM_LOST, then on reconnect safe values, level commands replayed, pulses not."""
+    plc, other = servers
+    async with _rig(tmp_path, servers, deadman="30s") as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        assert (await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=1.5", "pulse=true")).returncode == 0
+        assert await plc.get(SETPOINT) == 1.5 and await plc.get(PULSE) is True
+        await plc.stop()
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "COMM_LOST", what="COMM_LOST")
+        seq_meter = rig.segment("meter", "meter")["seq"]
+        await until(lambda: rig.segment("meter", "meter")["seq"] > seq_meter + 5, what="meter keeps polling")
+        # The PLC comes back after a power cycle: its outputs are reset.
+        await plc.set(SETPOINT, 0.0)
+        await plc.set(PULSE, False)
+        await plc.start()
+        await until(lambda: _good(rig, "conveyor", "state"), 5.0, "GOOD after reconnect")
+        await until(lambda: at(plc, SETPOINT, 1.5), what="level setpoint replayed")
+        assert await plc.get(PULSE) is False  # a pulse is never replayed
+        status = await rig.status()
+        assert status["buses"]["plc"]["reconnects"] >= 1
+        events = [e["event"] for e in rig.events() if e.get("device") == "conveyor"]
+        assert events.count("device failed") == 1  # logged once, not every poll
+        assert "device recovered" in events
+
+
+@pytest.mark.timeout(60)
+async def test_exception_response_marks_device_error_and_others_carry_on(tmp_path, servers) -> None:
+    """A device answering with an exception code is DEVICE_ERROR; the other device stays GOOD."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        plc.exception_code = 2
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "DEVICE_ERROR", what="DEVICE_ERROR")
+        assert rig.segment("meter", "meter")["quality"] == "GOOD"
+        plc.exception_code = None
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "GOOD", what="recovery")
+
+
+@pytest.mark.timeout(60)
+async def test_half_open_server_times_out_without_stalling_others(tmp_path, servers) -> None:
+    """A server that accepts but never answers: COMM_LOST by timeout; the other bus keeps its rate."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        plc.set_half_open(True)
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "COMM_LOST", 5.0, "COMM_LOST")
+        before = rig.segment("meter", "meter")["seq"]
+        await until(lambda: rig.segment("meter", "meter")["seq"] >= before + 10, 2.0, "meter at full rate")
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["timeouts"] >= 1
+        plc.set_half_open(False)
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "GOOD", 5.0, "recovery")
+
+
+@pytest.mark.timeout(60)
+async def test_dead_lock_holder_recovered_and_truncation_repaired(tmp_path, servers) -> None:
+    """A peer killed while holding the semaphore costs one lock_timeout; a truncated segment is restored."""
+    async with _rig(tmp_path, servers) as rig:
+        peer = await _peer(rig, tmp_path, "state")
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        holder = cpeer.start_peer(peer, rig.name("state"), "hold", keep=True)
+        holder.kill()
+        seq = rig.segment("conveyor", "state")["seq"]
+        await until(lambda: rig.segment("conveyor", "state")["seq"] > seq + 3, 3.0, "publishing again")
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["segments"][rig.name("state")]["lock_recoveries"] >= 1
+        path = f"/dev/shm/{rig.name('state')}"
+        size = os.path.getsize(path)
+        os.truncate(path, 3)
+        await until(lambda: os.path.getsize(path) == size, 2.0, "size restored")
+        seq = rig.segment("conveyor", "state")["seq"]
+        await until(lambda: rig.segment("conveyor", "state")["seq"] > seq, what="publishing after truncation")
+
+
+@pytest.mark.timeout(60)
+async def test_sighup_refuses_bad_map_and_swaps_good_one_without_gap(tmp_path, servers) -> None:
+    """SIGHUP: a bad map is refused (old keeps running); a good one restarts only what changed."""
+    plc, other = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "meter", "meter"), what="daemon polling")
+        good_text = rig.map_path.read_text()
+        rig.map_path.write_text(good_text.replace("type: UDINT, from: {input: 0", "type: UDINTT, from: {input: 0"))
+        rig.signal(signal.SIGHUP)
+        await until(lambda: any("reload refused" in e.get("event", "") for e in rig.events()), what="refusal")
+        assert rig.proc is not None and rig.proc.poll() is None
+        seq = rig.segment("meter", "meter")["seq"]
+        await until(lambda: rig.segment("meter", "meter")["seq"] > seq + 3, what="old map still polling")
+        # A good change to the conveyor only: the meter keeps polling without a gap.
+        rig.map_path.write_text(good_text.replace("poll: 50ms\n    segments:\n      state", "poll: 40ms\n"
+                                                  "    segments:\n      state"))
+        rig.signal(signal.SIGHUP)
+        await until(lambda: any(e.get("event") == "map reloaded" for e in rig.events()), what="reload")
+        reload = next(e for e in rig.events() if e.get("event") == "map reloaded")
+        assert reload["kept"] == ["meter"] and reload["restarted"] == ["conveyor"]
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["poll_ms"] == 40
+        await until(lambda: _good(rig, "conveyor", "state"), what="conveyor after restart")
+
+
+def test_bad_map_exits_78_with_located_errors(tmp_path) -> None:
+    """gatewayd refuses to start on an invalid map: every error with file:line:col, exit 78."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("buses:\n  plc: {kind: modbus_tcp, host: 127.0.0.1}\ndevices:\n  d: {bus: nope, poll: 100}\n")
+    rc = subprocess.run([sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(bad)],
+                        capture_output=True, text=True, timeout=20, check=False)
+    assert rc.returncode == 78
+    assert f"{bad}:4:" in rc.stderr and "unknown bus" in rc.stderr
+    assert "poll" in rc.stderr and "100ms" in rc.stderr
