@@ -13,7 +13,6 @@ import pytest
 
 from gatewayd.codegen.header import render_header
 from gatewayd.model import Encoding, Register, Table
-from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
 from tests import cpeer
 from tests.rig import REPO, Rig, until

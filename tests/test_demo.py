@@ -1,0 +1,68 @@
+"""`make demo`: the bounded form runs unattended; Ctrl-C on the interactive form leaves nothing behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from gatewayd.config import load
+from tests.rig import REPO
+
+DEMO_MAP = REPO / "etc" / "gatewayd.yaml"
+
+
+def _leftovers() -> list[str]:
+    names = [s.name for _, s in load(DEMO_MAP).segments()]
+    shm = set(os.listdir("/dev/shm"))
+    left = [n for n in names for p in (n, f"{n}.meta", f"sem.{n}") if p in shm]
+    procs = subprocess.run(["pgrep", "-f", "tools.sim --config|gatewayd.yaml --control-socket"],
+                           capture_output=True, text=True, check=False).stdout.split()
+    return left + [f"pid {p}" for p in procs]
+
+
+@pytest.fixture
+def demo_free():
+    if _leftovers():
+        pytest.skip(f"a demo is already running here: {_leftovers()}")
+    if not (REPO / ".venv" / "bin" / "gatewayctl").exists():
+        pytest.skip("the demo runs from the project's .venv (make builds it)")
+    yield
+    assert _leftovers() == []
+
+
+@pytest.mark.timeout(90)
+def test_bounded_demo_shows_the_conveyor_and_cleans_up(demo_free) -> None:
+    """make demo DEMO_SECONDS=6: the belt reaches the held setpoint, then no process or segment is left."""
+    rc = subprocess.run(["make", "-s", "demo", "DEMO_SECONDS=6"], cwd=REPO, capture_output=True, text=True,
+                        timeout=80, check=False)
+    assert rc.returncode == 0, rc.stdout + rc.stderr
+    out = rc.stdout
+    assert "device conveyor" in out and "conveyor_state (to_ros): GOOD" in out
+    assert "belt_speed    1.2 m/s" in out  # the held setpoint reached the PLC and came back as actual speed
+    assert "2/2 devices good" in out
+    assert "demo stopped" in out
+
+
+@pytest.mark.timeout(90)
+def test_ctrl_c_stops_everything(demo_free, tmp_path: Path) -> None:
+    """Ctrl-C (SIGINT to the foreground process group) stops the demo and removes its segments."""
+    log = open(tmp_path / "demo.log", "w+")  # noqa: SIM115 - read back below
+    proc = subprocess.Popen(["make", "-s", "demo"], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 40
+        while "conveyor_state (to_ros): GOOD" not in Path(log.name).read_text():
+            assert proc.poll() is None, Path(log.name).read_text()
+            assert time.monotonic() < deadline, Path(log.name).read_text()
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "demo stopped" in Path(log.name).read_text()
