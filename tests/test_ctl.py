@@ -64,7 +64,7 @@ def test_validate_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str],
 
 def test_header_compiles(tmp_path: Path, map_file) -> None:
     """`gatewayctl header` writes a header gcc accepts, with the size macros of every segment."""
-    path, config, sfx = map_file
+    path, _, sfx = map_file
     out = tmp_path / "structs.h"
     assert main(["header", str(path), "-o", str(out)]) == 0
     src = tmp_path / "t.c"

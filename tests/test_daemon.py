@@ -46,7 +46,8 @@ devices:
         fields:
           packing_done:   {{type: BOOL, to: {{coil: 5}}, once: true, safe: false}}
           pulse:          {{type: BOOL, to: {{coil: 6}}, once: true}}
-          speed_setpoint: {{type: REAL, to: {{holding: 40, encoding: float32}}, min: 0, max: 2.5, on_range: clamp, safe: 0}}
+          speed_setpoint: {{type: REAL, to: {{holding: 40, encoding: float32}}, min: 0, max: 2.5,
+                           on_range: clamp, safe: 0}}
           mode:           {{type: UINT, to: {{holding: 50}}, min: 0, max: 3, on_range: refuse}}
   meter:
     bus: other
@@ -228,7 +229,7 @@ async def test_startup_content_is_not_a_command_and_safe_goes_first(tmp_path, se
 @pytest.mark.timeout(60)
 async def test_server_restart_comm_lost_then_recovery_replays_level_not_once(tmp_path, servers) -> None:
     """A PLC restart: COMM_LOST, then on reconnect safe values, level commands replayed, pulses not."""
-    plc, other = servers
+    plc, _ = servers
     async with _rig(tmp_path, servers, deadman="30s") as rig:
         await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
         assert (await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=1.5", "pulse=true")).returncode == 0
@@ -303,7 +304,6 @@ async def test_dead_lock_holder_recovered_and_truncation_repaired(tmp_path, serv
 @pytest.mark.timeout(60)
 async def test_sighup_refuses_bad_map_and_swaps_good_one_without_gap(tmp_path, servers) -> None:
     """SIGHUP: a bad map is refused (old keeps running); a good one restarts only what changed."""
-    plc, other = servers
     async with _rig(tmp_path, servers) as rig:
         await until(lambda: _good(rig, "meter", "meter"), what="daemon polling")
         good_text = rig.map_path.read_text()
