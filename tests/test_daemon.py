@@ -334,3 +334,19 @@ def test_bad_map_exits_78_with_located_errors(tmp_path) -> None:
     assert rc.returncode == 78
     assert f"{bad}:4:" in rc.stderr and "unknown bus" in rc.stderr
     assert "poll" in rc.stderr and "100ms" in rc.stderr
+
+
+@pytest.mark.timeout(60)
+async def test_slow_device_goes_stale_not_comm_lost(tmp_path, servers) -> None:
+    """Answers slower than stale_after (3 polls) but inside the timeout: STALE between samples, never GOOD-but-old."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        plc.delay = 0.25  # per request; the timeout is 300 ms, stale_after 150 ms
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "STALE", 5.0, "STALE")
+        seq = rig.segment("conveyor", "state")["seq"]
+        await until(lambda: rig.segment("conveyor", "state")["seq"] > seq, 5.0, "slow samples still arrive")
+        status = await rig.status()
+        assert status["devices"]["conveyor"]["timeouts"] == 0
+        plc.delay = 0.0
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "GOOD", 5.0, "GOOD again")

@@ -135,15 +135,44 @@ class DeviceTask:
         period = self.device.poll
         due = loop.time()
         with structlog.contextvars.bound_contextvars(device=self.device.name):
-            while True:
-                await self.cycle()
-                due += period
-                now = loop.time()
-                if due <= now:
-                    missed = math.floor((now - due) / period) + 1
-                    self.stats.overruns += missed
-                    due += missed * period
-                await asyncio.sleep(due - now)
+            watcher = asyncio.create_task(self._watch_freshness(), name=f"fresh:{self.device.name}")
+            try:
+                while True:
+                    await self.cycle()
+                    due += period
+                    now = loop.time()
+                    if due <= now:
+                        missed = math.floor((now - due) / period) + 1
+                        self.stats.overruns += missed
+                        due += missed * period
+                    await asyncio.sleep(due - now)
+            finally:
+                watcher.cancel()
+
+    async def _watch_freshness(self) -> None:
+        """Mark a to_ros segment STALE as soon as its sample outlives stale_after, even mid-request.
+
+        A poll stuck in a slow request (a long timeout, a slow serial line) must not leave GOOD on data that
+        is older than the map allows; this runs beside the poll loop on the same event loop.
+        """
+        limits = [self.device.stale_after(s) for s in self.device.segments if s.direction is Direction.TO_ROS]
+        if not limits:
+            return
+        step = max(0.01, min(limits) / 4)
+        while True:
+            await asyncio.sleep(step)
+            await self._mark_stale(time.monotonic())
+
+    async def _mark_stale(self, now: float) -> None:
+        for slot in self._slots:
+            if (
+                slot.shm is not None
+                and slot.segment.direction is Direction.TO_ROS
+                and slot.quality is Quality.GOOD
+                and now - slot.last_good > self.device.stale_after(slot.segment)
+            ):
+                slot.quality = Quality.STALE
+                await slot.shm.set_quality(Quality.STALE)
 
     async def cycle(self) -> None:
         """One poll: segments checked, link ensured, to_ros read and published, commands carried."""
@@ -200,18 +229,9 @@ class DeviceTask:
 
     async def _touch(self) -> None:
         """Heartbeat every segment; a to_ros sample older than stale_after turns STALE."""
-        now = time.monotonic()
+        await self._mark_stale(time.monotonic())
         for slot in self._slots:
-            if slot.shm is None:
-                continue
-            if (
-                slot.segment.direction is Direction.TO_ROS
-                and slot.quality is Quality.GOOD
-                and now - slot.last_good > self.device.stale_after(slot.segment)
-            ):
-                slot.quality = Quality.STALE
-                await slot.shm.set_quality(Quality.STALE)
-            else:
+            if slot.shm is not None:
                 await slot.shm.heartbeat()
 
     # -- device -> ROS ------------------------------------------------------------------------------------
