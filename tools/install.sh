@@ -26,7 +26,9 @@ if ! id "$USER_NAME" >/dev/null 2>&1; then
   fi
 fi
 group=${SHM_GROUP:-$(id -gn "$USER_NAME")}
-getent group dialout >/dev/null && usermod -a -G dialout "$USER_NAME"
+if getent group dialout >/dev/null && ! id -nG "$USER_NAME" | grep -qw dialout; then
+  usermod -a -G dialout "$USER_NAME"   # serial ports (RS-485, the BMS UART)
+fi
 
 "$PYTHON" -m venv "$PREFIX/venv"
 "$PREFIX/venv/bin/pip" install -q --upgrade "$src"
@@ -37,7 +39,10 @@ if [ ! -e "$ETC/gatewayd.yaml" ]; then
   echo "installed the demo map as $ETC/gatewayd.yaml: edit it for your devices"
 fi
 
-install -D -m 0644 "$src/systemd/gatewayd.service" "$UNIT_DIR/gatewayd.service"
+install -d -m 0755 "$UNIT_DIR"
+sed -e "s#/opt/gatewayd/venv#$PREFIX/venv#g" -e "s#/etc/gatewayd/#$ETC/#g" "$src/systemd/gatewayd.service" \
+  > "$UNIT_DIR/gatewayd.service"
+chmod 0644 "$UNIT_DIR/gatewayd.service"
 dropin="$UNIT_DIR/gatewayd.service.d"
 install -d -m 0755 "$dropin"
 cat > "$dropin/10-user.conf" <<CONF
