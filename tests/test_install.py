@@ -37,7 +37,8 @@ def test_install_script(tmp_path: Path) -> None:
                            capture_output=True, text=True, timeout=60, check=False)
     assert check.returncode == 0, check.stderr
     # Re-running keeps the operator's edited map.
-    (tmp_path / "etc" / "gatewayd.yaml").write_text(unit_edit := "# edited\n" + (REPO / "etc" / "gatewayd.yaml").read_text())
+    edited = "# edited\n" + (REPO / "etc" / "gatewayd.yaml").read_text()
+    (tmp_path / "etc" / "gatewayd.yaml").write_text(edited)
     assert subprocess.run(["bash", str(REPO / "tools" / "install.sh")], env=env, capture_output=True,
                           timeout=280, check=False).returncode == 0
-    assert (tmp_path / "etc" / "gatewayd.yaml").read_text() == unit_edit
+    assert (tmp_path / "etc" / "gatewayd.yaml").read_text() == edited
