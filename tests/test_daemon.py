@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -113,6 +115,8 @@ async def test_values_reach_unmodified_robin_reader_and_daemon_reattaches(tmp_pa
     async with _rig(tmp_path, servers) as rig:
         peer = await _peer(rig, tmp_path, "state")
         await until(lambda: _good(rig, "conveyor", "state"), what="first GOOD sample")
+        path = f"/dev/shm/{rig.name('state')}"
+        inode = os.stat(path).st_ino
         fields, raw = cpeer.read_once(peer, rig.name("state"))  # unlinks data + semaphore on exit
         assert fields["part_present"] == "1"
         assert float(fields["belt_speed"]) == 1.25
@@ -122,8 +126,7 @@ async def test_values_reach_unmodified_robin_reader_and_daemon_reattaches(tmp_pa
         # The C reader's bytes are exactly what the layout packs.
         layout = layout_of(rig.config.device("conveyor").segments[0])
         assert layout.unpack(raw)["parts_count"] == 123456
-        assert not os.path.exists(f"/dev/shm/{rig.name('state')}")
-        await until(lambda: os.path.exists(f"/dev/shm/{rig.name('state')}"), 2.0, "re-created segment")
+        await until(lambda: os.path.exists(path) and os.stat(path).st_ino != inode, 2.0, "re-created segment")
         await plc.set(COUNT, 7)
         await until(lambda: rig.segment("conveyor", "state")["fields"]["parts_count"]["value"] == 7,
                     what="new values in the re-created segment")
@@ -350,3 +353,51 @@ async def test_slow_device_goes_stale_not_comm_lost(tmp_path, servers) -> None:
         assert status["devices"]["conveyor"]["timeouts"] == 0
         plc.delay = 0.0
         await until(lambda: rig.segment("conveyor", "state")["quality"] == "GOOD", 5.0, "GOOD again")
+
+
+_AS_NOBODY = """
+import os, pwd, sys
+import gatewayd.runtime.daemon as daemon
+import gatewayd.drivers.modbus_tcp, gatewayd.codegen.header, gatewayd.shm.client  # noqa: F401
+import pymodbus.client, asyncio.unix_events, json, socket, grp, difflib, decimal  # noqa: F401
+user = pwd.getpwnam("nobody")
+os.setgroups([])
+os.setgid(user.pw_gid)
+os.setuid(user.pw_uid)
+sys.exit(daemon.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to run the daemon as another user")
+async def test_unusable_segment_fails_alone_and_daemon_carries_on(tmp_path, servers) -> None:
+    """A 0700 segment another user's robin_bridge created fails with what to do; the rest keeps working."""
+    plc, _ = servers
+    shared = Path(tempfile.mkdtemp(prefix="gwt-nobody-"))  # tmp_path's parents are closed to other users
+    shared.chmod(0o777)
+    rig = _rig(shared, servers)
+    rig.map_path.chmod(0o644)
+    peer = await _peer(rig, tmp_path, "state")
+    cpeer.run_peer(peer, rig.name("state"), "read", keep=True)  # root's robin_bridge starts first: 0700
+    log = open(shared / "gatewayd.log", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen([sys.executable, "-c", _AS_NOBODY, "--config", str(rig.map_path), "--control-socket",
+                             rig.socket, "--log", "json"], stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+    rig.proc = proc
+    try:
+        await until(lambda: os.path.exists(rig.socket), 15.0, "control socket")
+        await plc.set(COUNT, 99)
+        await until(lambda: rig.segment("meter", "meter")["quality"] == "GOOD", what="other segments work")
+        status = await rig.status()
+        failed = status["devices"]["conveyor"]["segments"][rig.name("state")]
+        assert "owned by root with mode 0700" in failed["error"]
+        assert "Start gatewayd before the ROS nodes" in failed["error"]
+        assert "DEGRADED" in status["summary"]
+        # The conveyor's command segment still works: the device task runs without its broken segment.
+        assert rig.segment("conveyor", "cmd")["quality"] == "GOOD"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        await asyncio.wait_for(asyncio.to_thread(proc.wait), 10)
+        log.close()
+        rig.clean()
+        shutil.rmtree(shared, ignore_errors=True)
+    assert proc.returncode == 0

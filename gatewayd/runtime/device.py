@@ -228,10 +228,17 @@ class DeviceTask:
                 await slot.shm.set_quality(quality)
 
     async def _touch(self) -> None:
-        """Heartbeat every segment; a to_ros sample older than stale_after turns STALE."""
+        """Heartbeat every segment; a to_ros sample older than stale_after turns STALE; command segments follow
+        the device's state."""
         await self._mark_stale(time.monotonic())
         for slot in self._slots:
-            if slot.shm is not None:
+            if slot.shm is None:
+                continue
+            if slot.tracker is not None and slot.quality is not self.state:
+                # A command segment's quality is the state of the link its commands travel on.
+                slot.quality = self.state
+                await slot.shm.set_quality(self.state)
+            else:
                 await slot.shm.heartbeat()
 
     # -- device -> ROS ------------------------------------------------------------------------------------
@@ -354,7 +361,7 @@ class DeviceTask:
         for slot in self._slots:
             entry: dict[str, Any] = {
                 "direction": slot.segment.direction.value,
-                "quality": slot.quality.name if slot.tracker is None else self.state.name,
+                "quality": slot.quality.name,
                 "error": slot.error,
             }
             if slot.shm is not None:
