@@ -51,6 +51,7 @@ devices:
           speed_setpoint: {{type: REAL, to: {{holding: 40, encoding: float32}}, min: 0, max: 2.5,
                            on_range: clamp, safe: 0}}
           mode:           {{type: UINT, to: {{holding: 50}}, min: 0, max: 3, on_range: refuse}}
+          hold:           {{type: BOOL, to: {{coil: 7}}, safe: true}}
   meter:
     bus: other
     unit_id: 1
@@ -71,6 +72,7 @@ MODE = Register(Table.HOLDING, 50, Encoding.UINT16)
 PART = Register(Table.COIL, 0, Encoding.BIT)
 PACKING = Register(Table.COIL, 5, Encoding.BIT)
 PULSE = Register(Table.COIL, 6, Encoding.BIT)
+HOLD = Register(Table.COIL, 7, Encoding.BIT)
 ENERGY = Register(Table.INPUT, 0, Encoding.UINT32)
 
 
@@ -158,9 +160,14 @@ async def test_gatewayctl_write_applies_then_deadman_writes_safe(tmp_path, serve
     plc, _ = servers
     async with _rig(tmp_path, servers) as rig:
         await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        # The fresh command segment was seeded with the safe values the device got first.
+        assert rig.segment("conveyor", "cmd")["fields"]["hold"]["value"] is True
+        assert await plc.get(HOLD) is True
         rc = await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=2.0")
         assert rc.returncode == 0, rc.stderr
         assert "APPLIED" in rc.stdout
+        assert "hold=True" in rc.stdout  # the whole command is shown, not only the field named
+        assert await plc.get(HOLD) is True  # writing one field did not release the hold
         # 300 ms without an advance: safe value 0 goes out.
         await until(lambda: at(plc, SETPOINT, 0.0), 3.0, "deadman safe value")
         status = await rig.status()
@@ -307,8 +314,12 @@ async def test_dead_lock_holder_recovered_and_truncation_repaired(tmp_path, serv
 @pytest.mark.timeout(60)
 async def test_sighup_refuses_bad_map_and_swaps_good_one_without_gap(tmp_path, servers) -> None:
     """SIGHUP: a bad map is refused (old keeps running); a good one restarts only what changed."""
+    plc, _ = servers
     async with _rig(tmp_path, servers) as rig:
         await until(lambda: _good(rig, "meter", "meter"), what="daemon polling")
+        peer = await _peer(rig, tmp_path, "cmd")
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.5, "hold": 1}, keep=True)
+        await until(lambda: at(plc, SETPOINT, 1.5), what="standing command at the PLC")
         good_text = rig.map_path.read_text()
         rig.map_path.write_text(good_text.replace("type: UDINT, from: {input: 0", "type: UDINTT, from: {input: 0"))
         rig.signal(signal.SIGHUP)
@@ -326,6 +337,13 @@ async def test_sighup_refuses_bad_map_and_swaps_good_one_without_gap(tmp_path, s
         status = await rig.status()
         assert status["devices"]["conveyor"]["poll_ms"] == 40
         await until(lambda: _good(rig, "conveyor", "state"), what="conveyor after restart")
+        polls = status["devices"]["conveyor"]["polls"]
+
+        async def polled() -> bool:
+            return bool((await rig.status())["devices"]["conveyor"]["polls"] > polls + 5)
+
+        await until(polled, what="polls after the reload")
+        assert await plc.get(SETPOINT) == 1.5  # the standing command survived: no safe value, no loss
 
 
 def test_bad_map_exits_78_with_located_errors(tmp_path) -> None:
@@ -401,3 +419,91 @@ async def test_unusable_segment_fails_alone_and_daemon_carries_on(tmp_path, serv
         rig.clean()
         shutil.rmtree(shared, ignore_errors=True)
     assert proc.returncode == 0
+
+
+@pytest.mark.timeout(90)
+async def test_sigterm_mid_request_still_writes_safe_values(tmp_path, servers) -> None:
+    """SIGTERM while a slow device is mid-request: the cycle finishes, then the safe values go out (3 runs)."""
+    plc, _ = servers
+    plc.delay = 0.06
+    for _ in range(3):
+        async with _rig(tmp_path, servers, deadman="10s") as rig:
+            await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+            assert (await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=1.5")).returncode == 0
+            assert await plc.get(SETPOINT) == 1.5
+            assert await rig.stop() == 0
+            assert await plc.get(SETPOINT) == 0.0, rig.log()
+            assert any(e.get("event") == "safe values written" for e in rig.events())
+
+
+@pytest.mark.timeout(60)
+async def test_deadman_expiring_during_outage_is_not_replayed(tmp_path, servers) -> None:
+    """The writer goes quiet while the PLC is down: on reconnect the safe value goes out, the old command never."""
+    plc, _ = servers
+    async with _rig(tmp_path, servers, deadman="300ms") as rig:
+        await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
+        assert (await _ctl(rig, "write", rig.name("cmd"), "speed_setpoint=1.5", "--hold", "0.3")).returncode == 0
+        await plc.stop()
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "COMM_LOST", what="COMM_LOST")
+
+        async def fired() -> bool:
+            st = await rig.status()
+            return bool(st["devices"]["conveyor"]["segments"][rig.name("cmd")]["deadman"] == "fired")
+
+        await until(fired, 3.0, "deadman fired while offline")
+        await plc.set(SETPOINT, 9.9)  # a marker: the gateway must overwrite it with the safe value only
+        await plc.start()
+        await until(lambda: at(plc, SETPOINT, 0.0), 5.0, "safe value after reconnect")
+        polls = (await rig.status())["devices"]["conveyor"]["polls"]
+
+        async def later() -> bool:
+            return bool((await rig.status())["devices"]["conveyor"]["polls"] > polls + 5)
+
+        await until(later, 3.0, "several polls after reconnect")
+        assert await plc.get(SETPOINT) == 0.0
+
+
+SHARED = """
+buses:
+  gw: {{kind: modbus_tcp, host: 127.0.0.1, port: {port}, timeout: 200ms, backoff: {{min: 500ms, max: 2s}}}}
+devices:
+  good:
+    bus: gw
+    unit_id: 1
+    poll: 50ms
+    segments:
+      g_{sfx}:
+        direction: to_ros
+        fields: {{v: {{type: UINT, from: {{holding: 0}}}}}}
+      gc_{sfx}:
+        direction: to_device
+        fields: {{sp: {{type: REAL, to: {{holding: 40}}, safe: 0}}}}
+  dead:
+    bus: gw
+    unit_id: 2
+    poll: 50ms
+    segments:
+      d_{sfx}:
+        direction: to_ros
+        fields: {{v: {{type: UINT, from: {{holding: 0}}}}}}
+"""
+
+
+@pytest.mark.timeout(60)
+async def test_dead_unit_on_shared_bus_does_not_disturb_the_healthy_one(tmp_path) -> None:
+    """Two units behind one TCP gateway, one mute: the healthy unit stays GOOD and its command is not re-sent."""
+    async with SimServer(units=(1, 2)) as gw:
+        gw.mute_units = {2}
+        async with Rig(tmp_path, SHARED, port=gw.port) as rig:
+            await until(lambda: rig.segment("good", "g")["quality"] == "GOOD", what="healthy unit polling")
+            assert (await _ctl(rig, "write", rig.name("gc"), "sp=1.5")).returncode == 0
+            await until(lambda: rig.segment("dead", "d")["quality"] == "COMM_LOST", 3.0, "dead unit COMM_LOST")
+            seq = rig.segment("good", "g")["seq"]
+            await until(lambda: rig.segment("good", "g")["seq"] > seq + 20, 5.0, "healthy unit keeps polling")
+            status = await rig.status()
+            assert status["devices"]["dead"]["timeouts"] >= 1
+            events = [e for e in rig.events() if e.get("device") == "good" and e.get("event") == "device failed"]
+            assert events == [], events
+            assert await gw.get(Register(Table.HOLDING, 40, Encoding.FLOAT32), unit=1) == 1.5
+            writes = status["devices"]["good"]["commands"]
+            assert writes <= 2, writes  # startup safe value + the command; no safe/replay churn

@@ -119,7 +119,10 @@ def run(
             print(f"note: {segment_name}.{name} has no `to:`; it never reaches the device", file=sys.stderr)
     layout = layout_of(segment)
     seq = client.write(segment_name, layout, values)
-    print(f"{segment_name}: wrote {', '.join(values)} as writer seq {seq}")
+    # An advance of the writer sequence commands every level field: show the whole command, not just the change.
+    now = layout.unpack(client.read(segment_name, layout).data)
+    shown = ", ".join(f"{f.name}={now.get(f.name)!r}" for f in segment.fields if f.target is not None)
+    print(f"{segment_name}: wrote {', '.join(values)} as writer seq {seq}; the command is now: {shown}")
     rc = _await_report(segment_name, layout, seq, wait)
     if hold is None:
         if segment.deadman is not None:

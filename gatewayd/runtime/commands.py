@@ -57,6 +57,7 @@ class CommandTracker:
         self._armed = False
         self._fired = False
         self._last_advance = 0.0
+        self._recreated = False
 
     @property
     def deadman(self) -> Deadman:
@@ -79,39 +80,51 @@ class CommandTracker:
         return {} if self._fired else dict(self._desired)
 
     def observe(self, values: Mapping[str, Value], seq: int, now: float) -> Decision:
-        """Look at the segment's content and writer sequence at monotonic time `now`."""
-        if not self._started:
-            self._started = True
-            self._seq = seq
-            self._seen = {f.name: values.get(f.name) for f in self._fields}  # type: ignore[misc]
-            self._last_advance = now
+        """Look at the segment's content and writer sequence at monotonic time `now`.
+
+        Called every poll, also while the device is unreachable, so that the deadman keeps time and the
+        latest level command is the one replayed; the caller drops what it cannot write.
+        """
+        content = self._content(values)
+        if not self._started or (self._recreated and _all_zero(content)):
+            # Startup, or a peer's freshly re-created (zeroed) segment: a baseline, not a command.
+            self._started, self._recreated = True, False
+            self._seq, self._seen, self._last_advance = seq, content, now
             return Decision({}, seq, False)
+        self._recreated = False
         advanced = seq != self._seq
         self._seq = seq
         if advanced:
             self._last_advance = now
             self._armed = self._segment.deadman is not None
             self._fired = False
-        if self._fire_due(now):
-            self._fired = True
-            self._seen.update({f.name: values.get(f.name) for f in self._fields})  # type: ignore[misc]
+        if self.expire(now):
+            self._seen.update(content)
             return Decision(self.safe_values(), seq, advanced, fired=True)
         if self._fired:
             # Held at safe values until the writer advances the sequence again.
-            self._seen.update({f.name: values.get(f.name) for f in self._fields})  # type: ignore[misc]
+            self._seen.update(content)
             return Decision({}, seq, advanced)
-        return Decision(self._changes(values, advanced), seq, advanced)
+        return Decision(self._changes(content, advanced), seq, advanced)
 
-    def _fire_due(self, now: float) -> bool:
+    def expire(self, now: float) -> bool:
+        """Fire the deadman if it is due at `now`; True only on the look that fires it."""
         deadman = self._segment.deadman
-        return deadman is not None and self._armed and not self._fired and now - self._last_advance > deadman
+        if deadman is None or not self._armed or self._fired or now - self._last_advance <= deadman:
+            return False
+        self._fired = True
+        self._desired.clear()  # nothing commanded before the deadman may come back by itself
+        return True
 
-    def _changes(self, values: Mapping[str, Value], advanced: bool) -> dict[str, Value]:
+    def _content(self, values: Mapping[str, Value]) -> dict[str, Value]:
+        return {f.name: values[f.name] for f in self._fields if f.name in values}
+
+    def _changes(self, content: Mapping[str, Value], advanced: bool) -> dict[str, Value]:
         writes: dict[str, Value] = {}
         for f in self._fields:
-            value = values.get(f.name)
-            if value is None:
+            if f.name not in content:
                 continue
+            value = content[f.name]
             changed = value != self._seen.get(f.name)
             self._seen[f.name] = value
             if f.once:
@@ -123,8 +136,9 @@ class CommandTracker:
         return writes
 
     def rebaseline(self) -> None:
-        """The segment was re-created by a peer: take its next content as a new baseline, not as a command."""
-        self._started = False
+        """A peer re-created the segment: zeroed content is a new baseline; anything else is compared as usual
+        (a restarted robin_bridge copies its latched message in before we look, and that is a command)."""
+        self._recreated = True
 
     def forget(self, name: str) -> None:
         """A level command was refused: do not replay it after a reconnect."""
@@ -134,3 +148,16 @@ class CommandTracker:
         """Safe values reached the device: a later equal command must be written again, so drop them."""
         for name in values:
             self._desired.pop(name, None)
+
+
+def _all_zero(content: Mapping[str, Value]) -> bool:
+    """Whether every value is the zero of its type, as a freshly created (ftruncated) segment holds."""
+    return all(_zero(v) for v in content.values())
+
+
+def _zero(value: Value) -> bool:
+    if isinstance(value, tuple):
+        return all(_zero(v) for v in value)
+    if isinstance(value, Mapping):
+        return all(_zero(v) for v in value.values())
+    return not value

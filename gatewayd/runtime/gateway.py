@@ -58,7 +58,8 @@ class Gateway:
         return link
 
     def _start_device(self, device: Device, config: Config, old: DeviceTask | None = None) -> None:
-        task = DeviceTask(device, self._link(config.bus(device.bus)), config.gateway.shm)
+        bus = config.bus(device.bus)
+        task = DeviceTask(device, self._link(bus), config.gateway.shm, bus.timeout)
         if old is not None:
             task.adopt(old)
         task.open_segments()
@@ -71,6 +72,7 @@ class Gateway:
         while True:
             try:
                 await task.run()
+                return  # stopped at a cycle boundary
             except asyncio.CancelledError:
                 raise
             except Exception:  # the one broad handler: a bug in one device must not stop the others
@@ -78,19 +80,28 @@ class Gateway:
                 task.state = Quality.DEVICE_ERROR
                 await asyncio.sleep(backoff.next_delay())
 
-    async def _stop_device(self, name: str, *, safe: bool) -> DeviceTask:
-        runner = self._runners.pop(name)
-        runner.cancel()
-        await asyncio.gather(runner, return_exceptions=True)
+    async def _halt(self, name: str) -> DeviceTask:
+        """Let the device finish its cycle (never cut a request or a command in half), then take it out."""
         task = self._tasks.pop(name)
+        runner = self._runners.pop(name)
+        task.request_stop()
+        try:
+            await asyncio.wait_for(asyncio.shield(runner), max(1.0, 2 * task.cycle_budget))
+        except TimeoutError:
+            log.error("device did not finish its cycle in time; cancelled", device=name)
+            runner.cancel()
+            await asyncio.gather(runner, return_exceptions=True)
+        return task
+
+    async def _stop_device(self, name: str, *, safe: bool) -> DeviceTask:
+        task = await self._halt(name)
         if safe:
             await task.stop()
         return task
 
     async def stop(self) -> None:
-        """Safe values out, segments closed (never unlinked), links closed."""
-        for name in list(self._tasks):
-            await self._stop_device(name, safe=True)
+        """Safe values out (all devices at once, each bounded by its timeout), segments closed, links closed."""
+        await asyncio.gather(*(self._stop_device(n, safe=True) for n in list(self._tasks)))
         for link in self._links.values():
             await link.close()
         self._links.clear()
@@ -144,8 +155,7 @@ class Gateway:
         for name, task in self._tasks.items():
             if self._runners[name].done():
                 return False
-            timeout = self.config.bus(task.device.bus).timeout
-            if now - task.last_beat > max(5.0, 3 * (task.device.poll + timeout)):
+            if now - task.last_beat > max(5.0, 2 * task.cycle_budget):
                 return False
         return True
 

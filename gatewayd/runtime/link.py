@@ -45,12 +45,13 @@ class BusLink:
     def up(self) -> bool:
         return self.driver.connected
 
-    async def ensure(self) -> None:
-        """Connect if down and the backoff allows; raise TransportError while the link cannot be used."""
+    async def ensure(self, *, force: bool = False) -> None:
+        """Connect if down and the backoff allows (`force`: regardless, for the safe values at stop); raise
+        LinkDown while the link cannot be used."""
         if self.driver.connected:
             return
         now = time.monotonic()
-        if now < self._retry_at:
+        if now < self._retry_at and not force:
             raise LinkDown(f"{self.last_error}; next reconnect attempt in {self._retry_at - now:.2f}s")
         try:
             await self.driver.connect()

@@ -79,6 +79,7 @@ class Segment:
         self._heads = {q: sidecar.pack_head(direction, q, layout.hash, layout.size, self._pid) for q in Quality}
         # What the daemon last wrote (to_ros) or read (to_device): restored into a re-created data object.
         self._data = bytes(layout.size)
+        self.created = False  # whether open() created the data object (then seed() may fill it)
         # The daemon's part of the sidecar (see gatewayd.shm.meta).
         self._seq = 0
         self._quality = Quality.NOT_YET
@@ -127,7 +128,7 @@ class Segment:
         check_abi()
         sem, _ = self._open_sem()
         try:
-            data, _ = self._open_shm(self.name, self._layout.size)
+            data, self.created = self._open_shm(self.name, self._layout.size)
             try:
                 meta, meta_created = self._open_shm(sidecar.name_of(self.name), sidecar.SIZE)
             except BaseException:
@@ -229,6 +230,24 @@ class Segment:
             pid, seq, wall = self._writer
             return Snapshot(self._data, seq, wall, pid)
         return snapshot
+
+    async def seed(self, data: bytes) -> bool:
+        """to_device: fill a data object this open() created with `data` (the map's safe values), so the
+        segment starts out saying what the device was told; True if it did. An existing object is left alone:
+        its content belongs to the ROS writer."""
+        if not self.created:
+            return False
+
+        if len(data) != self._layout.size:
+            raise ValueError(f"segment {self.name}: {len(data)} bytes, the struct has {self._layout.size}")
+
+        def write() -> None:
+            os.pwrite(self._handles().data_fd, data, 0)
+            self._data = data
+
+        await self._locked(write)
+        self.created = False
+        return True
 
     async def report(self, applied_seq: int, result: Result, quality: Quality) -> None:
         """to_device: record what became of the command with writer sequence `applied_seq`."""

@@ -28,7 +28,7 @@ from gatewayd.shm.client import unlink
 from gatewayd.shm.layout import layout_of
 from gatewayd.shm.segment import Segment
 from tools.bench import bare
-from tools.bench.common import Figure, Stat, child, read_line, suffix
+from tools.bench.common import Figure, Stat, child, ratios, read_line, suffix
 from tools.bench.overhead import render_map
 
 FULL = (5, 2000)  # repetitions, polls per repetition
@@ -118,8 +118,9 @@ async def _shm_steps(config: Config, image: dict[Any, int], polls: int, out: dic
 
 async def _cycle(config: Config, polls: int, out: dict[str, float]) -> None:
     device = config.devices[0]
-    link = BusLink(config.bus(device.bus), drivers.create(config.bus(device.bus)))
-    task = DeviceTask(device, link, config.gateway.shm)
+    bus = config.bus(device.bus)
+    link = BusLink(bus, drivers.create(bus))
+    task = DeviceTask(device, link, config.gateway.shm, bus.timeout)  # as gatewayd.runtime.gateway builds it
     task.open_segments()
     try:
         await task.cycle()  # connects and writes the startup safe values: not a steady-state poll
@@ -156,15 +157,13 @@ async def run(quick: bool) -> list[Figure]:
             for _ in range(reps):
                 for name, us in (await repetition(port, polls)).items():
                     samples[name].append(us)
-    bare_us = Stat.of(samples["bare pymodbus reads (same 4 requests)"])
+    bare_key = "bare pymodbus reads (same 4 requests)"
+    bare_us = Stat.of(samples[bare_key])
     out = []
     for name, values in samples.items():
-        stat = Stat.of(values)
-        if name.startswith("DeviceTask.cycle"):
-            ratio = Stat.of([c / b for c, b in zip(values, samples["bare pymodbus reads (same 4 requests)"],
-                                                       strict=True)])
-            out.append(Figure("breakdown", name, "µs/poll", stat, bare_us, "bare pymodbus reads", ratio,
-                              note="in-process, unpaced"))
+        if name.startswith(("DeviceTask.cycle", "driver.read")):
+            out.append(Figure("breakdown", name, "µs/poll", Stat.of(values), bare_us, "bare pymodbus reads",
+                              ratios(values, samples[bare_key]), note="in-process, unpaced"))
         else:
-            out.append(Figure("breakdown", name, "µs/poll", stat))
+            out.append(Figure("breakdown", name, "µs/poll", Stat.of(values)))
     return out

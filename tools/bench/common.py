@@ -9,6 +9,7 @@ import os
 import platform
 import signal
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import AsyncIterator, Sequence
@@ -96,7 +97,20 @@ def machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "pymodbus": pymodbus_version,
         "loadavg": [round(x, 2) for x in os.getloadavg()],
+        "commit": _commit(),
     }
+
+
+def _commit() -> str:
+    """The repo's commit, `+changes` when gatewayd/ or tools/ differ from it (the figures then describe those)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "gatewayd", "tools"], cwd=REPO,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (no git)"
+    return head + ("+changes" if dirty else "")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -185,6 +199,14 @@ async def read_line(proc: asyncio.subprocess.Process, timeout: float, what: str)
     if not line:
         raise RuntimeError(f"the child exited ({await proc.wait()}) before printing {what}")
     return line.decode().rstrip("\n")
+
+
+def tail(path: str | Path, lines: int = 20) -> str:
+    """The last lines of a child's log, for an error message (the log's directory is removed afterwards)."""
+    try:
+        return "\n".join(Path(path).read_text(errors="replace").splitlines()[-lines:])
+    except OSError as exc:
+        return f"(no log: {exc})"
 
 
 async def until(cond: Any, timeout: float, what: str) -> None:

@@ -22,7 +22,7 @@ from typing import Any
 
 from gatewayd.ctl.control_client import request
 from gatewayd.shm.client import unlink
-from tools.bench.common import Figure, Stat, child, cpu_ns, ratios, read_line, suffix, until
+from tools.bench.common import Figure, Stat, child, cpu_ns, ratios, read_line, suffix, tail, until
 
 TARGET = 1.25  # gateway CPU per poll / bare loop CPU per poll (issue 2, section 12)
 POLL = "10ms"
@@ -111,7 +111,7 @@ async def measure_gateway(tmp: Path, ports: list[int], plan: Plan) -> tuple[dict
 
             async def warm() -> bool:
                 if proc.returncode is not None:
-                    raise RuntimeError(f"gatewayd exited {proc.returncode}; log in {log.name}")
+                    raise RuntimeError(f"gatewayd exited {proc.returncode}:\n{tail(log.name)}")
                 devices = _devices(await _status(socket))
                 return all(d["polls"] >= plan.warmup and d["state"] == "GOOD" for d in devices.values())
 

@@ -48,6 +48,9 @@ _WRITE_TABLE = {
 Write = tuple[int, Table, int, tuple[int, ...]]
 
 
+MUTE_FOR = 30.0  # how long a muted unit's request is held (longer than any client timeout)
+
+
 class SimServer:
     """A Modbus TCP server on `host:port` (port 0: pick one; `port` holds the real one after `start()`).
 
@@ -65,6 +68,7 @@ class SimServer:
         self.size = size
         self._exception: ExcCodes | None = None
         self.delay = 0.0  # seconds every client request is answered late
+        self.mute_units: set[int] = set()  # unit ids that never answer (a dead unit behind a gateway)
         self.refused_functions: frozenset[int] = frozenset()  # answered ILLEGAL_FUNCTION (e.g. {5, 6})
         self.requests = 0  # client requests seen (each table access of a request counts)
         self.answered = 0  # of those, the ones let through to be answered (late ones count when released)
@@ -238,9 +242,9 @@ class SimServer:
         if self._internal:
             return None
         self.requests += 1
-        if self.delay > 0:
+        if self.delay > 0 or unit in self.mute_units:
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stopping.wait(), self.delay)
+                await asyncio.wait_for(self._stopping.wait(), MUTE_FOR if unit in self.mute_units else self.delay)
         await self._answer.wait()
         self.answered += 1
         if self._exception is not None:

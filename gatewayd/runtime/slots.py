@@ -1,0 +1,85 @@
+"""What a device task keeps per segment and per device, and the status picture built from it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from gatewayd.model import Device, Direction, Quality, Result, Segment
+from gatewayd.runtime.commands import CommandTracker
+from gatewayd.shm.layout import Layout, layout_of
+from gatewayd.shm.segment import Segment as ShmSegment
+
+
+@dataclass(slots=True)
+class DeviceStats:
+    """What `gatewayctl status` shows per device."""
+
+    polls: int = 0
+    errors: int = 0
+    timeouts: int = 0
+    device_errors: int = 0
+    overruns: int = 0
+    commands: int = 0
+    refused: int = 0
+    clamped: int = 0
+    latency_ms: float = 0.0
+    period_ms: float = 0.0
+    last_error: str | None = None
+
+
+@dataclass(slots=True)
+class Slot:
+    """A segment of a device: its model, layout, shm handle (None while it cannot be opened), state."""
+
+    segment: Segment
+    layout: Layout
+    shm: ShmSegment | None = None
+    error: str | None = None
+    failed_at: float = 0.0
+    quality: Quality = Quality.NOT_YET
+    last_good: float = 0.0
+    tracker: CommandTracker | None = None
+    result: Result = Result.NONE
+
+    @classmethod
+    def of(cls, segment: Segment) -> Slot:
+        tracker = CommandTracker(segment) if segment.direction is Direction.TO_DEVICE else None
+        return cls(segment=segment, layout=layout_of(segment), tracker=tracker)
+
+
+def _segment_status(slot: Slot) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "direction": slot.segment.direction.value,
+        "quality": slot.quality.name,
+        "error": slot.error,
+    }
+    if slot.shm is not None:
+        st = slot.shm.stats
+        entry.update(lock_recoveries=st.lock_recoveries, overposts_fixed=st.overposts_fixed,
+                     recreations=st.recreations)
+    if slot.tracker is not None:
+        entry.update(deadman=slot.tracker.deadman.value, writer_seq=slot.tracker.seq, last_result=slot.result.name)
+    return entry
+
+
+def status_of(device: Device, state: Quality, s: DeviceStats, slots: list[Slot], reconnects: int) -> dict[str, Any]:
+    """A JSON-ready picture of one device for the control socket."""
+    return {
+        "bus": device.bus,
+        "state": state.name,
+        "poll_ms": device.poll * 1000,
+        "period_ms": round(s.period_ms, 2),
+        "latency_ms": round(s.latency_ms, 2),
+        "polls": s.polls,
+        "errors": s.errors,
+        "timeouts": s.timeouts,
+        "device_errors": s.device_errors,
+        "overruns": s.overruns,
+        "commands": s.commands,
+        "clamped": s.clamped,
+        "refused": s.refused,
+        "reconnects": reconnects,
+        "last_error": s.last_error,
+        "segments": {slot.segment.name: _segment_status(slot) for slot in slots},
+    }
