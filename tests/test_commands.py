@@ -87,3 +87,30 @@ def test_no_deadman_configured() -> None:
     t.observe({"pulse": False, "speed": 1.0}, seq=1, now=0.1)
     assert t.deadman is Deadman.NONE
     assert t.observe({"pulse": False, "speed": 1.0}, seq=1, now=99.0).writes == {}
+
+
+def test_deadman_keeps_time_while_offline_and_blocks_replay() -> None:
+    """Looks taken while the device is unreachable fire the deadman; the old command is then never replayed."""
+    t = CommandTracker(_segment(deadman=0.3))
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    t.observe({"pulse": False, "speed": 1.5}, seq=1, now=0.1)
+    assert t.replay_values() == {"speed": 1.5}
+    # Offline: the caller drops the writes, but the tracker keeps time.
+    assert t.observe({"pulse": False, "speed": 1.5}, seq=1, now=0.2).writes == {}
+    assert t.observe({"pulse": False, "speed": 1.5}, seq=1, now=0.5).fired
+    assert t.replay_values() == {}
+    # Even without a look during the outage, expire() at reconnect catches it.
+    u = CommandTracker(_segment(deadman=0.3))
+    u.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    u.observe({"pulse": False, "speed": 1.5}, seq=1, now=0.1)
+    assert u.expire(5.0) and u.replay_values() == {}
+
+
+def test_recreated_segment_zero_is_baseline_content_is_command() -> None:
+    """After a peer re-creates the segment, zeros are a baseline; a restarted writer's latched message is a command."""
+    t = CommandTracker(_segment(deadman=None))
+    t.observe({"pulse": False, "speed": 1.0}, seq=0, now=0.0)
+    t.rebaseline()
+    assert t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.1).writes == {}
+    t.rebaseline()
+    assert t.observe({"pulse": False, "speed": 2.0}, seq=0, now=0.2).writes == {"speed": 2.0}

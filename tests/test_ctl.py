@@ -162,3 +162,12 @@ def test_cli_entry_points_installed() -> None:
         pytest.skip("not run from the project's venv")
     for name in ("gatewayd", "gatewayctl"):
         assert (bindir / name).exists()
+
+
+def test_doctor_unknown_group_is_a_finding_not_a_crash(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A map naming a group this machine lacks: doctor says so and what to do (exit 1), no traceback."""
+    path = tmp_path / "map.yaml"
+    path.write_text(MAP.format(sfx=suffix()).replace("buses:", 'gateway:\n  shm: {group: nosuchgroup_gwt}\nbuses:', 1))
+    assert main(["doctor", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "nosuchgroup_gwt" in out and "groupadd" in out

@@ -20,7 +20,7 @@ def _leftovers() -> list[str]:
     names = [s.name for _, s in load(DEMO_MAP).segments()]
     shm = set(os.listdir("/dev/shm"))
     left = [n for n in names for p in (n, f"{n}.meta", f"sem.{n}") if p in shm]
-    procs = subprocess.run(["pgrep", "-f", "tools.sim --config|gatewayd.yaml --control-socket"],
+    procs = subprocess.run(["pgrep", "-f", "--config etc/gatewayd.yaml"],
                            capture_output=True, text=True, check=False).stdout.split()
     return left + [f"pid {p}" for p in procs]
 

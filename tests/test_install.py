@@ -17,7 +17,7 @@ from tests.rig import REPO
 def test_install_script(tmp_path: Path) -> None:
     """The scripted install lays out venv, map and unit; the installed unit verifies and runs the installed gatewayd."""
     env = {**os.environ, "PREFIX": str(tmp_path / "opt"), "ETC": str(tmp_path / "etc"),
-           "UNIT_DIR": str(tmp_path / "units"), "GATEWAYD_USER": "root", "NO_SYSTEMCTL": "1"}
+           "UNIT_DIR": str(tmp_path / "units"), "LOGIND_DIR": str(tmp_path / "logind"), "GATEWAYD_USER": "root", "NO_SYSTEMCTL": "1"}
     result = subprocess.run(["bash", str(REPO / "tools" / "install.sh")], env=env, capture_output=True, text=True,
                             timeout=280, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -28,6 +28,11 @@ def test_install_script(tmp_path: Path) -> None:
     assert f"ExecStart={gatewayd} --config {tmp_path / 'etc'}/gatewayd.yaml" in unit
     dropin = (tmp_path / "units" / "gatewayd.service.d" / "10-user.conf").read_text()
     assert "User=root" in dropin and "Group=root" in dropin
+    assert "RemoveIPC=no" in (tmp_path / "logind" / "gatewayd.conf").read_text()
+    from gatewayd.ctl.doctor import logind_findings
+
+    assert logind_findings((tmp_path / "none.conf", tmp_path / "logind"))[0].level == "ok"
+    assert logind_findings((tmp_path / "none.conf", tmp_path / "empty"))[0].level == "warn"
     if shutil.which("systemd-analyze"):
         verify = subprocess.run(["systemd-analyze", "verify", str(tmp_path / "units" / "gatewayd.service")],
                                 capture_output=True, text=True, timeout=60, check=False)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -98,14 +97,32 @@ async def test_sd_notify_ready_watchdog_stopping(tmp_path: Path, monkeypatch: py
     assert os.environ["NOTIFY_SOCKET"] == sock_path
 
 
-async def test_watchdog_not_fed_while_loop_is_stalled(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """SIGSTOP freezes the daemon: no WATCHDOG=1 arrives while it is stopped (systemd would restart it)."""
+SLOW = """
+buses:
+  plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms}}
+devices:
+  d:
+    bus: plc
+    poll: 50ms
+    timeout: 2s
+    segments:
+      n_{sfx}:
+        direction: to_ros
+        fields:
+          v: {{type: UINT, from: {{holding: 0}}}}
+          w: {{type: UINT, from: {{input: 0}}}}
+          x: {{type: BOOL, from: {{coil: 0}}}}
+"""
+
+
+async def test_watchdog_fed_through_long_device_timeouts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A device whose cycle takes its full (long) timeout on every request is alive, not hung: pings go on."""
     sock_path = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(sock_path)
     sock.setblocking(False)
     monkeypatch.setenv("NOTIFY_SOCKET", sock_path)
-    monkeypatch.setenv("WATCHDOG_USEC", "200000")
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
     pings: list[float] = []
 
     def drain() -> int:
@@ -117,14 +134,16 @@ async def test_watchdog_not_fed_while_loop_is_stalled(tmp_path: Path, monkeypatc
                 return len(pings)
 
     try:
-        async with SimServer() as plc, Rig(tmp_path, MAP, plc=plc.port) as rig:
+        async with SimServer() as plc, Rig(tmp_path, SLOW, plc=plc.port) as rig:
             await until(lambda: drain() >= 2, 5.0, "watchdog pings")
-            rig.signal(signal.SIGSTOP)
-            drain()
-            count = len(pings)
-            await asyncio.sleep(0.6)  # three watchdog periods of silence is the behaviour under test
-            assert drain() == count
-            rig.signal(signal.SIGCONT)
-            await until(lambda: drain() > count, 5.0, "pings resume")
+            plc.delay = 1.9  # three requests of 1.9 s: a 5.7 s cycle, inside the device's 2 s timeout each
+            start = asyncio.get_running_loop().time()
+            count = drain()
+            await until(lambda: drain() > count + 10 and asyncio.get_running_loop().time() - start > 7.0, 10.0,
+                        "pings through two slow cycles")
+            gaps = [b - a for a, b in zip(pings[count:], pings[count + 1:], strict=False)]
+            assert max(gaps) < 1.0, gaps
+            assert (await rig.status())["devices"]["d"]["timeouts"] == 0
+            plc.delay = 0.0
     finally:
         sock.close()

@@ -7,8 +7,9 @@ command -v socat >/dev/null || need+=(socat)
 command -v systemd-analyze >/dev/null || need+=(systemd)
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" -ne 0 ]; then
-  echo "tools/deps.sh: missing ${need[*]}; run 'sudo apt-get install ${need[*]}' (needs root)" >&2
-  exit 1
+  # Not root: say what is missing; the tests that need it skip and say so.
+  echo "tools/deps.sh: missing ${need[*]}; 'sudo apt-get install ${need[*]}' runs the tests that need them" >&2
+  exit 0
 fi
 echo "tools/deps.sh: installing ${need[*]}" >&2
 export DEBIAN_FRONTEND=noninteractive

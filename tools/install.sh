@@ -52,6 +52,13 @@ User=$USER_NAME
 Group=$group
 CONF
 
+# logind's RemoveIPC=yes (Debian's default) deletes a regular user's /dev/shm objects at its last logout:
+# with gatewayd running as the ROS user, an SSH logout would delete every segment.
+LOGIND_DIR=${LOGIND_DIR:-/etc/systemd/logind.conf.d}
+install -d -m 0755 "$LOGIND_DIR"
+printf '# Written by tools/install.sh: keep gatewayd segments across logouts (docs/install.md).\n[Login]\nRemoveIPC=no\n' \
+  > "$LOGIND_DIR/gatewayd.conf"
+
 "$PREFIX/venv/bin/gatewayctl" validate "$ETC/gatewayd.yaml" || echo "warning: $ETC/gatewayd.yaml has errors; fix them before starting"
 if [ -z "${NO_SYSTEMCTL:-}" ]; then
   systemctl daemon-reload

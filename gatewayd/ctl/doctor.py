@@ -51,13 +51,38 @@ def sysctl_findings(path: Path = SYSCTL) -> list[Finding]:
                     "(docs/install.md)")]
 
 
+LOGIND = (Path("/etc/systemd/logind.conf"), Path("/etc/systemd/logind.conf.d"))
+
+
+def logind_findings(paths: tuple[Path, Path] = LOGIND) -> list[Finding]:
+    """logind's RemoveIPC=yes (Debian's default) deletes a user's /dev/shm objects at its last logout."""
+    conf, dropins = paths
+    files = [conf, *sorted(dropins.glob("*.conf"))] if dropins.is_dir() else [conf]
+    value = "yes"
+    for f in files:
+        try:
+            for line in f.read_text().splitlines():
+                key, sep, val = line.strip().partition("=")
+                if sep and key.strip() == "RemoveIPC":
+                    value = val.strip().lower()
+        except OSError:
+            continue
+    if value in ("no", "false", "0", "off"):
+        return [Finding("ok", "logind RemoveIPC=no: segments survive the ROS user's logout")]
+    return [Finding("warn", "logind RemoveIPC is yes (the default): when the user gatewayd and the ROS nodes run "
+                    "as logs out of its last session, logind deletes its segments",
+                    "tools/install.sh writes /etc/systemd/logind.conf.d/gatewayd.conf with RemoveIPC=no; "
+                    "or add it by hand and `systemctl restart systemd-logind`")]
+
+
 def _daemon_uid(config: Config) -> int | None:
+    from gatewayd.errors import SegmentError
     from gatewayd.shm import client
 
     for _, segment in config.segments():
         try:
             pid = client.read_meta(segment.name).daemon_pid
-        except Exception:
+        except (SegmentError, OSError, ValueError):  # no readable sidecar: the daemon is unknown here
             continue
         try:
             return Path(f"/proc/{pid}").stat().st_uid
@@ -70,7 +95,13 @@ def segment_findings(config: Config) -> list[Finding]:
     """Owner, group, mode and access of every data object, sidecar and semaphore of the map."""
     out: list[Finding] = []
     shm = config.gateway.shm
-    want_gid = grp.getgrnam(shm.group).gr_gid if shm.group else None
+    want_gid: int | None = None
+    if shm.group:
+        try:
+            want_gid = grp.getgrnam(shm.group).gr_gid
+        except KeyError:
+            out.append(Finding("FAIL", f"gateway.shm.group {shm.group!r} does not exist on this machine",
+                               f"sudo groupadd {shm.group} and add the gatewayd and ROS users to it"))
     daemon_uid = _daemon_uid(config)
     me = os.geteuid()
     for _, segment in config.segments():
@@ -99,7 +130,7 @@ def segment_findings(config: Config) -> list[Finding]:
                                    f"add yourself to group {_group(st.st_gid)} (`usermod -aG` then log in again)"))
             else:
                 out.append(Finding("ok", who))
-    if shm.group:
+    if shm.group and want_gid is not None:
         members = set(grp.getgrnam(shm.group).gr_mem)
         if _user(me) not in members and os.getegid() != want_gid and me != 0:
             out.append(Finding("warn", f"you ({_user(me)}) are not in group {shm.group}",
@@ -109,7 +140,7 @@ def segment_findings(config: Config) -> list[Finding]:
 
 def run(config: Config) -> int:
     """Print every finding; exit 1 if any FAIL."""
-    findings = sysctl_findings() + segment_findings(config)
+    findings = sysctl_findings() + logind_findings() + segment_findings(config)
     for f in findings:
         print(f"{f.level:>4}: {f.text}" + (f"\n      fix: {f.fix}" if f.fix else ""))
     failed = sum(1 for f in findings if f.level == "FAIL")
