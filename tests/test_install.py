@@ -17,7 +17,8 @@ from tests.rig import REPO
 def test_install_script(tmp_path: Path) -> None:
     """The scripted install lays out venv, map and unit; the installed unit verifies and runs the installed gatewayd."""
     env = {**os.environ, "PREFIX": str(tmp_path / "opt"), "ETC": str(tmp_path / "etc"),
-           "UNIT_DIR": str(tmp_path / "units"), "LOGIND_DIR": str(tmp_path / "logind"), "GATEWAYD_USER": "root", "NO_SYSTEMCTL": "1"}
+           "UNIT_DIR": str(tmp_path / "units"), "LOGIND_DIR": str(tmp_path / "logind"),
+           "GATEWAYD_USER": "root", "NO_SYSTEMCTL": "1"}
     result = subprocess.run(["bash", str(REPO / "tools" / "install.sh")], env=env, capture_output=True, text=True,
                             timeout=280, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
