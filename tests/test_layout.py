@@ -316,12 +316,13 @@ def test_time_is_two_uint32_aligned_to_4() -> None:
 
 
 def test_strings_are_cut_and_nul_terminated_like_snprintf() -> None:
-    """A too-long string keeps n bytes and a NUL; a multi-byte character may be cut, as snprintf cuts bytes."""
+    """A too-long string keeps at most n bytes and a NUL, cut at a character boundary (ROS strings are UTF-8)."""
     spec = SegmentSpec("s", Direction.TO_ROS, (Field("s", String(4)),))
     lay = layout_of(spec)
     assert lay.pack({"s": "abcdefgh"}) == b"abcd\0"
     assert lay.pack({"s": "ab"}) == b"ab\0\0\0"
-    assert lay.unpack(lay.pack({"s": "aé€"}))["s"] == "aé\ufffd"
+    assert lay.pack({"s": "aé€"}) == "aé".encode() + b"\0\0"  # the 3-byte € does not fit: dropped whole
+    assert lay.unpack(lay.pack({"s": "aé€"}))["s"] == "aé"
 
 
 def test_bad_values_name_the_field() -> None:

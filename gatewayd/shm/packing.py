@@ -225,7 +225,11 @@ def _string_flattener(length: int) -> _Flatten:
     def flatten(v: Any) -> Sequence[object]:
         if not isinstance(v, str):
             raise TypeError(f"a STRING needs a str, not {type(v).__name__}")
-        return (v.encode("utf-8")[:length],)
+        raw = v.encode("utf-8")
+        if len(raw) > length:
+            # Cut at a character boundary: ROS strings must stay valid UTF-8 (snprintf would cut mid-character).
+            raw = raw[:length].decode("utf-8", "ignore").encode("utf-8")
+        return (raw,)
 
     return flatten
 
