@@ -346,7 +346,97 @@ class ModbusTcpBus:
     kind = "modbus_tcp"
 
 
-Bus = ModbusTcpBus
+class Parity(enum.Enum):
+    """Serial parity: none, even, odd."""
+
+    NONE = "N"
+    EVEN = "E"
+    ODD = "O"
+
+
+@dataclass(frozen=True, slots=True)
+class Rs485:
+    """How the RS-485 transceiver's driver-enable is switched.
+
+    `mode` "auto": the transceiver switches itself (or the UART's kernel RS-485 mode did it); "ioctl": the
+    kernel's TIOCSRS485 via pyserial's rs485_mode (RTS as driver-enable, what BeagleBone UART capes use); "rts":
+    gatewayd toggles RTS around each frame. Delays are in seconds.
+    """
+
+    mode: str = "auto"
+    rts_active_high: bool = True
+    delay_before_tx: float = 0.0
+    delay_before_rx: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ModbusRtuBus:
+    """A Modbus RTU line (RS-485 or RS-232): one master (gatewayd), many unit ids, one request at a time.
+
+    `silence` is the inter-frame gap the master keeps before each request: 3.5 character times, or the spec's
+    fixed 1.75 ms above 19200 baud (None = that default; real devices sometimes need more).
+    """
+
+    name: str
+    device: str
+    baudrate: int = 19200
+    parity: Parity = Parity.EVEN
+    stopbits: int = 1
+    bytesize: int = 8
+    timeout: float = 0.2
+    silence: float | None = None
+    rs485: Rs485 = Rs485()
+    backoff_min: float = 0.1
+    backoff_max: float = 10.0
+
+    kind = "modbus_rtu"
+
+    @property
+    def bits_per_char(self) -> int:
+        """Start bit, data bits, parity bit, stop bits: 10 for 8N1, 11 for 8E1 or 8N2."""
+        return 1 + self.bytesize + (0 if self.parity is Parity.NONE else 1) + self.stopbits
+
+    @property
+    def char_time(self) -> float:
+        return self.bits_per_char / self.baudrate
+
+    @property
+    def frame_gap(self) -> float:
+        """The silence actually kept between frames (seconds)."""
+        if self.silence is not None:
+            return self.silence
+        return 0.00175 if self.baudrate > 19200 else 3.5 * self.char_time
+
+
+@dataclass(frozen=True, slots=True)
+class ModbusRtuOverTcpBus:
+    """RTU framing (CRC, no MBAP header) over a TCP socket, as cheap serial-to-Ethernet converters speak it."""
+
+    name: str
+    host: str
+    port: int = 502
+    timeout: float = 1.0
+    backoff_min: float = 0.1
+    backoff_max: float = 10.0
+
+    kind = "modbus_rtu_over_tcp"
+
+
+@dataclass(frozen=True, slots=True)
+class ModbusUdpBus:
+    """Modbus over UDP (MBAP framing in datagrams)."""
+
+    name: str
+    host: str
+    port: int = 502
+    timeout: float = 1.0
+    backoff_min: float = 0.1
+    backoff_max: float = 10.0
+
+    kind = "modbus_udp"
+
+
+Bus: TypeAlias = ModbusTcpBus | ModbusRtuBus | ModbusRtuOverTcpBus | ModbusUdpBus
 
 
 @dataclass(frozen=True, slots=True)
