@@ -411,7 +411,7 @@ async def test_unusable_segment_fails_alone_and_daemon_carries_on(tmp_path, serv
         assert "Start gatewayd before the ROS nodes" in failed["error"]
         assert "DEGRADED" in status["summary"]
         # The conveyor's command segment still works: the device task runs without its broken segment.
-        assert rig.segment("conveyor", "cmd")["quality"] == "GOOD"
+        await until(lambda: rig.segment("conveyor", "cmd")["quality"] == "GOOD", what="command segment GOOD")
     finally:
         proc.send_signal(signal.SIGTERM)
         await asyncio.wait_for(asyncio.to_thread(proc.wait), 10)
