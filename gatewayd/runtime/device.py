@@ -150,7 +150,7 @@ class DeviceTask:
             watcher = asyncio.create_task(self._watch_freshness(), name=f"fresh:{self.device.name}")
             try:
                 while not self._stop.is_set():
-                    await self.cycle()
+                    await self.cycle(deadline=due + period)
                     due += period
                     now = loop.time()
                     if due <= now:
@@ -162,8 +162,10 @@ class DeviceTask:
             finally:
                 watcher.cancel()
 
-    async def cycle(self) -> None:
-        """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried."""
+    async def cycle(self, deadline: float | None = None) -> None:
+        """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried.
+
+        `deadline` (loop time) is when the next poll is due: on a shared serial line it orders the turns."""
         start = time.monotonic()
         if self._last_start:
             interval = (start - self._last_start) * 1000
@@ -174,16 +176,17 @@ class DeviceTask:
         try:
             if start < self._retry_at:
                 raise LinkDown(f"{self._timeout_error}; retrying in {self._retry_at - start:.2f}s")
-            await self.link.ensure()
-            if self._restore:
-                await self._restore_outputs()
-            poll_error: DeviceError | None = None
-            try:
-                await self._poll()
-            except DeviceError as exc:  # commands still go out when only a read was refused
-                poll_error = exc
-            online = True
-            await self._commands(online=True)
+            async with self.link.turn(deadline if deadline is not None else start + self.device.poll):
+                await self.link.ensure()
+                if self._restore:
+                    await self._restore_outputs()
+                poll_error: DeviceError | None = None
+                try:
+                    await self._poll()
+                except DeviceError as exc:  # commands still go out when only a read was refused
+                    poll_error = exc
+                online = True
+                await self._commands(online=True)
             if poll_error is not None:
                 raise poll_error
         except DeviceError as exc:

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import structlog
 
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import TransportError
-from gatewayd.model import Bus
+from gatewayd.model import Bus, ModbusRtuBus
+from gatewayd.runtime.arbiter import Arbiter
 from gatewayd.types import RegisterDriver
 
 log = structlog.get_logger()
@@ -39,7 +42,18 @@ class BusLink:
         self._retry_at = 0.0
         self._was_up = False
         self.last_error = f"bus {bus.name}: not connected yet"
-        self.generation = 0  # advances on every successful connect, so devices can see a reconnect
+        self.generation = 0  # advances on every successful connect
+        # A serial line carries one request at a time for every unit on it: devices take turns, EDF.
+        self.arbiter = Arbiter() if isinstance(bus, ModbusRtuBus) else None
+
+    @contextlib.asynccontextmanager
+    async def turn(self, deadline: float) -> AsyncIterator[None]:
+        """The bus for one device cycle: EDF turns on a shared serial line, free use on TCP/UDP."""
+        if self.arbiter is None:
+            yield
+            return
+        async with self.arbiter.turn(deadline):
+            yield
 
     @property
     def up(self) -> bool:

@@ -25,7 +25,7 @@ from pymodbus.client import AsyncModbusTcpClient
 
 from gatewayd.codecs.modbus import ReadRequest, plan_reads
 from gatewayd.config import load
-from gatewayd.model import Device, Direction, ModbusTcpBus, Table
+from gatewayd.model import Bus, Device, Direction, ModbusTcpBus, Table
 
 _READS = {
     Table.COIL: "read_coils",
@@ -43,8 +43,10 @@ def plan_of(device: Device) -> tuple[ReadRequest, ...]:
     return tuple(plan_reads(fields, max_gap=device.max_gap))
 
 
-async def connect(bus: ModbusTcpBus) -> AsyncModbusTcpClient:
-    """A client set up as gatewayd's driver sets up its own."""
+async def connect(bus: Bus) -> AsyncModbusTcpClient:
+    """A client set up as gatewayd's Modbus TCP driver sets up its own (the benchmark maps use only that kind)."""
+    if not isinstance(bus, ModbusTcpBus):
+        raise TypeError(f"bus {bus.name} is {bus.kind}: the bare loop speaks Modbus TCP only")
     client = AsyncModbusTcpClient(bus.host, port=bus.port, reconnect_delay=0, timeout=bus.timeout, retries=0)
     if not await client.connect():
         raise RuntimeError(f"cannot connect to {bus.host}:{bus.port}")
