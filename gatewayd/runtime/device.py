@@ -11,7 +11,6 @@ the other devices of a shared bus at most one timeout per backoff step.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import struct
 import time
@@ -29,6 +28,12 @@ from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.segment import Segment as ShmSegment
 
 log = structlog.get_logger()
+
+
+def _wake(waker: asyncio.Future[None]) -> None:
+    if not waker.done():
+        waker.set_result(None)
+
 
 REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
 
@@ -54,6 +59,7 @@ class DeviceTask:
         self._retry_at = 0.0
         self._timeout_error = ""
         self._stop = asyncio.Event()
+        self._waker: asyncio.Future[None] | None = None
         self._last_start = 0.0
         self.last_beat = time.monotonic()  # end of the last cycle, for the watchdog
         self._log = log.bind(device=device.name)
@@ -140,6 +146,8 @@ class DeviceTask:
     def request_stop(self) -> None:
         """Finish the current cycle, then return from run() (a cycle is never cut in the middle)."""
         self._stop.set()
+        if self._waker is not None:
+            _wake(self._waker)
 
     async def run(self) -> None:
         """Poll at `device.poll` on a fixed grid: a late cycle skips missed slots, it never drifts."""
@@ -157,10 +165,20 @@ class DeviceTask:
                         missed = math.floor((now - due) / period) + 1
                         self.stats.overruns += missed
                         due += missed * period
-                    with contextlib.suppress(TimeoutError):  # the next slot of the grid came: poll
-                        await asyncio.wait_for(self._stop.wait(), due - now)
+                    await self._sleep(loop, due - now)
             finally:
                 watcher.cancel()
+
+    async def _sleep(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
+        """Until the next slot of the grid, or a stop request (a timer and a future: no task per cycle)."""
+        waker: asyncio.Future[None] = loop.create_future()
+        self._waker = waker
+        timer = loop.call_later(delay, _wake, waker)
+        try:
+            await waker
+        finally:
+            timer.cancel()
+            self._waker = None
 
     async def cycle(self, deadline: float | None = None) -> None:
         """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried.
@@ -247,13 +265,17 @@ class DeviceTask:
 
     async def _watch_freshness(self) -> None:
         """Mark a to_ros segment STALE as soon as its sample outlives stale_after, even mid-request: a poll
-        stuck in a slow request must not leave GOOD on data older than the map allows."""
-        limits = [self.device.stale_after(s) for s in self.device.segments if s.direction is Direction.TO_ROS]
+        stuck in a slow request must not leave GOOD on data older than the map allows. Sleeps until the
+        earliest moment a GOOD sample could turn stale, so a healthy device costs one wake-up per stale_after."""
+        limits = {s.name: self.device.stale_after(s) for s in self.device.segments if s.direction is Direction.TO_ROS}
         if not limits:
             return
-        step = max(0.01, min(limits) / 4)
+        shortest = min(limits.values())
         while True:
-            await asyncio.sleep(step)
+            now = time.monotonic()
+            due = [slot.last_good + limits[slot.segment.name] for slot in self._slots
+                   if slot.quality is Quality.GOOD and slot.segment.name in limits]
+            await asyncio.sleep(max(0.005, min(due) - now + 0.001) if due else shortest)
             await self._mark_stale(time.monotonic())
 
     async def _mark_stale(self, now: float) -> None:

@@ -53,6 +53,7 @@ def table(figures: Sequence[Figure]) -> str:
 
 
 async def run_all(names: Sequence[str], quick: bool) -> list[Figure]:
+    """Run the named benchmarks one after another (never side by side: they would disturb each other)."""
     figures: list[Figure] = []
     for name in names:
         module = importlib.import_module(BENCHMARKS[name])
@@ -65,6 +66,7 @@ async def run_all(names: Sequence[str], quick: bool) -> list[Figure]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `python -m tools.bench` (and `make bench`); exit status 0, or a traceback on failure."""
     parser = argparse.ArgumentParser(prog="python -m tools.bench", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="a tiny bounded run: checks that they run, no more")
     parser.add_argument("--only", action="append", choices=sorted(BENCHMARKS), metavar="NAME",

@@ -70,6 +70,7 @@ async def poll_loop(reads: Sequence[_Read], unit: int, period: float, polls: int
 
 
 async def run(map_path: str, polls: Sequence[int], warmup: int) -> dict[str, float]:
+    """Connect every device, run the warm-up polls, then the measured ones; their CPU ns, poll count, wall s."""
     config = load(map_path)
     if len(polls) != len(config.devices):
         raise SystemExit(f"--polls has {len(polls)} counts, the map has {len(config.devices)} devices")
@@ -92,6 +93,7 @@ async def run(map_path: str, polls: Sequence[int], warmup: int) -> dict[str, flo
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: prints the JSON result line the overhead benchmark reads."""
     parser = argparse.ArgumentParser(prog="python -m tools.bench.bare", description=__doc__)
     parser.add_argument("--map", required=True)
     parser.add_argument("--polls", required=True, help="measured polls per device, comma-separated, map order")

@@ -133,6 +133,7 @@ async def _cycle(config: Config, polls: int, out: dict[str, float]) -> None:
 
 
 async def repetition(port: int, polls: int) -> dict[str, float]:
+    """Every step timed once against the server at `port`, on fresh segments; µs per poll by step name."""
     sfx = suffix()
     text, names = render_map([port], sfx, "/nonexistent/control.sock")
     config = loads(text, "<breakdown>")
@@ -148,6 +149,7 @@ async def repetition(port: int, polls: int) -> dict[str, float]:
 
 
 async def run(quick: bool) -> list[Figure]:
+    """The benchmark: repetitions against one server process, each step's median and spread."""
     reps, polls = QUICK if quick else FULL
     samples: dict[str, list[float]] = defaultdict(list)
     async with child("-m", "tools.bench.farm", "--count", "1", "--lifetime", "600") as farm:

@@ -42,6 +42,7 @@ class Stat:
 
     @classmethod
     def of(cls, samples: Sequence[float]) -> Stat:
+        """The statistics of at least one sample."""
         if not samples:
             raise ValueError("no samples")
         return cls(statistics.median(samples), min(samples), max(samples), len(samples))
@@ -63,6 +64,7 @@ class Figure:
     note: str = ""
 
     def as_json(self) -> dict[str, Any]:
+        """For `--json`: plain dicts, the Stats nested."""
         return asdict(self)
 
 

@@ -54,6 +54,7 @@ async def serve(count: int, lifetime: float) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `python -m tools.bench.farm`."""
     parser = argparse.ArgumentParser(prog="python -m tools.bench.farm", description=__doc__)
     parser.add_argument("--count", type=int, default=1)
     parser.add_argument("--lifetime", type=float, default=900.0, help="exit after this many seconds at most")

@@ -144,6 +144,7 @@ async def measure_bare(map_path: str, polls: list[int], plan: Plan) -> tuple[int
 
 
 async def repetition(tmp: Path, ports: list[int], plan: Plan) -> Sample:
+    """One paired measurement: the daemon for a window, then the bare loop for as many polls."""
     polls, gw_ns, counts, map_path = await measure_gateway(tmp, ports, plan)
     per_device = [polls[f"dev{i}"] for i in range(len(ports))]
     total = sum(per_device)
@@ -153,6 +154,7 @@ async def repetition(tmp: Path, ports: list[int], plan: Plan) -> Sample:
 
 
 def figures(count: int, samples: list[Sample]) -> list[Figure]:
+    """The lines of one device count: CPU per poll with its ratio to bare, and the difference."""
     gw = [s.gateway_us for s in samples]
     bare = [s.bare_us for s in samples]
     ratio = ratios(gw, bare)

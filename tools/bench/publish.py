@@ -179,6 +179,7 @@ def c_samples(size: int, plan: Plan) -> list[float] | None:
 
 
 def run_sync(quick: bool) -> list[Figure]:
+    """Python repetitions, then the C loop with as many repetitions, then the figures."""
     plan = QUICK if quick else FULL
     probe = layout("probe")
     size = probe.size

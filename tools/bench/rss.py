@@ -34,6 +34,8 @@ BARE_IMPORT = "import pymodbus, structlog, yaml, posix_ipc, sys; print('ready', 
 
 @dataclass(frozen=True, slots=True)
 class Plan:
+    """How long to warm up, how many readings and repetitions."""
+
     reps: int
     warmup_polls: int  # of the slowest device (the conveyor, 100 ms)
     samples: int  # VmRSS readings 0.2 s apart after the warm-up
@@ -119,6 +121,7 @@ async def measure_bare() -> int:
 
 
 async def run(quick: bool) -> list[Figure]:
+    """The benchmark: one simulator process, a fresh daemon and a fresh baseline per repetition."""
     plan = QUICK if quick else FULL
     rss: list[float] = []
     pss: list[float] = []
