@@ -464,3 +464,19 @@ def test_struct_packing_is_big_endian_like_struct() -> None:
     """The default order equals the big-endian bytes of the C value (sanity check against `struct`)."""
     words = pack_raw(reg(H, 0, Encoding.FLOAT64), math.pi)
     assert b"".join(w.to_bytes(2, "big") for w in words) == struct.pack(">d", math.pi)
+
+
+def test_prepared_decoder_matches_decode_for_every_field_of_the_demo_map() -> None:
+    """`decoder(field)` (the runtime's per-poll path) reads exactly what `decode` reads."""
+    import random
+
+    from gatewayd.codecs.modbus import decoder
+    from gatewayd.config import load
+
+    rng = random.Random(7)
+    config = load("etc/gatewayd.yaml")
+    fields = [f for _, s in config.segments() for f in s.fields if f.source is not None]
+    for _ in range(50):
+        image = {(t, a): rng.randrange(0, 2 if t.is_bits else 65536) for t in Table for a in range(0, 200)}
+        for f in fields:
+            assert repr(decoder(f)(image)) == repr(decode(f, image))  # repr: NaN reads equal to NaN

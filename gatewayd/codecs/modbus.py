@@ -15,7 +15,7 @@ walk and share its helpers; apart, each half would import the other's internals.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 from gatewayd.codecs.modbus_raw import encoding_range, pack_raw, string_of, unpack_raw
@@ -214,6 +214,22 @@ def decode(field: Field, image: RegisterImage) -> Value:
     if field.source is None:
         raise ValueError(f"field {field.name!r} has no `from`")
     return _decode(field.type, field.source, field.scale, field.offset, image)
+
+
+def decoder(field: Field) -> Callable[[RegisterImage], Value]:
+    """`decode` for one field, prepared once: the runtime calls it every poll, so scalars skip the type walk."""
+    reg, ctype = field.source, field.type
+    if reg is None:
+        raise ValueError(f"field {field.name!r} has no `from`")
+    if not isinstance(ctype, Scalar):
+        return lambda image: decode(field, image)
+    keys = tuple((reg.table, reg.address + i) for i in range(type_span(ctype, reg)))
+    prim, scale, offset = ctype.prim, field.scale, field.offset
+
+    def scalar(image: RegisterImage) -> Value:
+        return to_prim(prim, unpack_raw(reg, [image[k] for k in keys]), scale, offset)
+
+    return scalar
 
 
 def _decode(ctype: CType, reg: Register, scale: float, offset: float, image: RegisterImage) -> Value:

@@ -98,8 +98,9 @@ class ModbusTcpDriver:
         """Run every request of a read plan in order; the image holds each word or bit (0/1) read."""
         image: dict[tuple[Table, int], int] = {}
         for request in plan:
-            for i, value in enumerate(await self._read_one(unit, request, timeout)):
-                image[(request.table, request.address + i)] = value
+            values = await self._read_one(unit, request, timeout)
+            table, start = request.table, request.address
+            image.update(zip([(table, start + i) for i in range(len(values))], values, strict=True))
         return image
 
     async def write(self, unit: int, batch: Sequence[WriteRequest], *, timeout: float | None = None) -> None:
@@ -111,7 +112,9 @@ class ModbusTcpDriver:
 
     async def _read_one(self, unit: int, request: ReadRequest, timeout: float | None) -> list[int]:
         method, fc = _READS[request.table]
-        what = f"read of {request.count} {request.table.value} at {request.address}"
+
+        def what() -> str:
+            return f"read of {request.count} {request.table.value} at {request.address}"
 
         def call(client: AsyncModbusTcpClient) -> Awaitable[Any]:
             read: Callable[..., Awaitable[Any]] = getattr(client, method)
@@ -132,7 +135,9 @@ class ModbusTcpDriver:
         if request.single and len(request.values) != 1:
             raise ValueError(f"a single write carries one value, not {len(request.values)}")
         address, values = request.address, request.values
-        what = f"write of {len(values)} {request.table.value} at {address}"
+
+        def what() -> str:
+            return f"write of {len(values)} {request.table.value} at {address}"
         method, fc = _WRITES[(request.table, request.single)]
         payload: object
         if request.table is Table.COIL:
@@ -150,9 +155,12 @@ class ModbusTcpDriver:
         await self._request(unit, fc, what, call, timeout, wrong)
 
     async def _request(
-        self, unit: int, fc: int, what: str, call: _Call, timeout: float | None, wrong: _Check
+        self, unit: int, fc: int, what: Callable[[], str], call: _Call, timeout: float | None, wrong: _Check
     ) -> Any:
-        """One transaction under the lock, with the outcome mapped to our errors (see the module docstring)."""
+        """One transaction under the lock, with the outcome mapped to our errors (see the module docstring).
+
+        The pymodbus call is awaited directly under a deadline (no extra task per request); a connection
+        that drops meanwhile moves the deadline to now, since pymodbus 3.16 does not fail the pending request."""
         limit = self._bus.timeout if timeout is None else timeout
         async with self._lock:
             if not self.connected:
@@ -161,47 +169,50 @@ class ModbusTcpDriver:
                 await self._dial()
             assert self._client is not None and self._lost is not None
             lost = self._lost
+            loop = asyncio.get_running_loop()
             try:
-                pending = asyncio.ensure_future(call(self._client))
-            except ModbusException as exc:
+                async with asyncio.timeout(limit) as deadline:
+
+                    def on_lost(_: asyncio.Future[None]) -> None:
+                        if not deadline.expired():
+                            deadline.reschedule(loop.time())
+
+                    lost.add_done_callback(on_lost)
+                    try:
+                        response = await call(self._client)
+                    finally:
+                        lost.remove_done_callback(on_lost)
+            except TimeoutError:
+                was_lost = lost.done()
                 self._drop()
-                raise TransportError(f"{self._where}: {what} failed: {exc}") from exc
-            try:
-                done, _ = await asyncio.wait((pending, lost), timeout=limit, return_when=asyncio.FIRST_COMPLETED)
+                if was_lost:
+                    raise TransportError(f"{self._where}: connection lost during {what()}") from None
+                self._redial = True
+                raise DeviceTimeout(
+                    f"{self._where}: unit {unit} did not answer {what()} within {limit * 1000:.0f} ms"
+                ) from None
             except asyncio.CancelledError:
                 # Our caller gave up: the request may still be answered, so this connection is spoilt.
-                await self._abandon(pending)
                 self._drop()
                 self._redial = True
                 raise
-            if pending not in done:
-                await self._abandon(pending)
+            except ModbusException as exc:
                 self._drop()
-                if lost in done:
-                    raise TransportError(f"{self._where}: connection lost during {what}")
-                self._redial = True
-                raise DeviceTimeout(
-                    f"{self._where}: unit {unit} did not answer {what} within {limit * 1000:.0f} ms"
-                )
-            return self._checked(unit, fc, what, pending, wrong)
+                raise TransportError(f"{self._where}: {what()} failed: {exc}") from exc
+            return self._checked(unit, fc, what, response, wrong)
 
-    def _checked(self, unit: int, fc: int, what: str, done: asyncio.Future[Any], wrong: _Check) -> Any:
-        try:
-            response = done.result()
-        except ModbusException as exc:
-            self._drop()
-            raise TransportError(f"{self._where}: {what} failed: {exc}") from exc
+    def _checked(self, unit: int, fc: int, what: Callable[[], str], response: Any, wrong: _Check) -> Any:
         if response.isError():
             code = int(response.exception_code)
-            raise DeviceError(f"{self._where}: unit {unit} refused {what}: exception {_describe(code)}", code=code)
+            raise DeviceError(f"{self._where}: unit {unit} refused {what()}: exception {_describe(code)}", code=code)
         if response.function_code != fc:
             self._drop()
             raise TransportError(
-                f"{self._where}: unit {unit} answered {what} with function {response.function_code}, not {fc}"
+                f"{self._where}: unit {unit} answered {what()} with function {response.function_code}, not {fc}"
             )
         if (mismatch := wrong(response)) is not None:
             self._drop()
-            raise TransportError(f"{self._where}: unit {unit} answered {what} with {mismatch}")
+            raise TransportError(f"{self._where}: unit {unit} answered {what()} with {mismatch}")
         return response
 
     async def _dial(self) -> None:
@@ -245,13 +256,6 @@ class ModbusTcpDriver:
             client.close()
         if lost is not None and not lost.done():
             lost.set_result(None)
-
-    @staticmethod
-    async def _abandon(pending: asyncio.Future[Any]) -> None:
-        pending.cancel()
-        await asyncio.wait((pending,))
-        if not pending.cancelled():
-            pending.exception()  # retrieved, so asyncio does not log "exception was never retrieved"
 
 
 def _describe(code: int) -> str:

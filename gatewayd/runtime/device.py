@@ -19,7 +19,7 @@ from typing import Any
 
 import structlog
 
-from gatewayd.codecs.modbus import decode, encode, plan_reads, plan_writes
+from gatewayd.codecs.modbus import encode, plan_reads, plan_writes
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Value
@@ -301,7 +301,7 @@ class DeviceTask:
             if slot.segment.direction is not Direction.TO_ROS or slot.shm is None:
                 continue
             try:
-                values = {f.name: decode(f, image) for f in slot.segment.fields}
+                values = {name: dec(image) for name, dec in slot.decoders}
                 data = slot.layout.pack(values)
             except (ValueError, OverflowError, struct.error) as exc:
                 raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}") from exc

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from gatewayd.model import Device, Direction, Quality, Result, Segment
+from gatewayd.codecs.modbus import RegisterImage, decoder
+from gatewayd.model import Device, Direction, Quality, Result, Segment, Value
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
@@ -41,11 +43,14 @@ class Slot:
     last_good: float = 0.0
     tracker: CommandTracker | None = None
     result: Result = Result.NONE
+    decoders: tuple[tuple[str, Callable[[RegisterImage], Value]], ...] = ()
 
     @classmethod
     def of(cls, segment: Segment) -> Slot:
-        tracker = CommandTracker(segment) if segment.direction is Direction.TO_DEVICE else None
-        return cls(segment=segment, layout=layout_of(segment), tracker=tracker)
+        if segment.direction is Direction.TO_DEVICE:
+            return cls(segment=segment, layout=layout_of(segment), tracker=CommandTracker(segment))
+        decoders = tuple((f.name, decoder(f)) for f in segment.fields)
+        return cls(segment=segment, layout=layout_of(segment), decoders=decoders)
 
 
 def _segment_status(slot: Slot) -> dict[str, Any]:

@@ -80,6 +80,7 @@ class Segment:
         # What the daemon last wrote (to_ros) or read (to_device): restored into a re-created data object.
         self._data = bytes(layout.size)
         self.created = False  # whether open() created the data object (then seed() may fill it)
+        self._sem_file = str(sem_path(layout.name))
         # The daemon's part of the sidecar (see gatewayd.shm.meta).
         self._seq = 0
         self._quality = Quality.NOT_YET
@@ -358,8 +359,14 @@ class Segment:
         h = self._h
         if h is None:
             return False
+        # Fast path, every poll: our objects still have a name (nlink) and their size; the semaphore's name
+        # still points at ours. One stat and two fstats, no path building.
+        sem_ino = objects.inode(self._sem_file)
+        d, m = os.fstat(h.data_fd), os.fstat(h.meta_fd)
+        if (sem_ino == h.sem_ino and d.st_nlink and m.st_nlink and d.st_size == self._layout.size
+                and m.st_size == sidecar.SIZE):
+            return False
         repairs: list[str] = []
-        sem_ino = objects.inode(sem_path(self.name))
         if sem_ino is None or sem_ino != h.sem_ino:
             sem, created = self._open_sem()
             h.sem.close()
