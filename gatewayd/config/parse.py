@@ -39,7 +39,8 @@ def parse_map(text: str, file: str) -> tuple[Config | None, list[Problem]]:
     """The Config of a map's text (None if any error) and every problem, errors and warnings, in file order."""
     report = Report(file)
     root, problems = compose(text, file)
-    report.problems.extend(problems)
+    for problem in problems:
+        report.add(problem)
     if root is None:
         if not problems:
             report.error(ScalarNode(1, 1, None, ""), "", "the map is empty", "it needs buses: and devices:")

@@ -18,7 +18,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from gatewayd import drivers
-from gatewayd.codecs.modbus import decode
+from gatewayd.codecs.modbus import decoder
 from gatewayd.config import loads
 from gatewayd.model import Config, Direction, Quality
 from gatewayd.runtime.commands import CommandTracker
@@ -90,11 +90,12 @@ async def _shm_steps(config: Config, image: dict[Any, int], polls: int, out: dic
     cmd.open()
     try:
         fields = state_model.fields
-        values = {f.name: decode(f, image) for f in fields}
+        decoders = [(f.name, decoder(f)) for f in fields]  # prepared once, as the runtime does
+        values = {name: dec(image) for name, dec in decoders}
         pack, unpack = state.layout.pack, cmd.layout.unpack
         data = pack(values)
         n = polls * PURE
-        out["decode (5 fields)"] = _cpu_per_sync(n, lambda: {f.name: decode(f, image) for f in fields})
+        out["decode (5 fields)"] = _cpu_per_sync(n, lambda: {name: dec(image) for name, dec in decoders})
         out["Layout.pack"] = _cpu_per_sync(n, lambda: pack(values))
         out["Segment.try_publish"] = _cpu_per_sync(n, lambda: state.try_publish(data, Quality.GOOD, time.time_ns()))
         tracker = CommandTracker(cmd_model)
