@@ -39,8 +39,7 @@ def parse_map(text: str, file: str) -> tuple[Config | None, list[Problem]]:
     """The Config of a map's text (None if any error) and every problem, errors and warnings, in file order."""
     report = Report(file)
     root, problems = compose(text, file)
-    for problem in problems:
-        report.add(problem)
+    report.problems.extend(problems)
     if root is None:
         if not problems:
             report.error(ScalarNode(1, 1, None, ""), "", "the map is empty", "it needs buses: and devices:")
