@@ -107,7 +107,7 @@ def run(device: Device, *, as_json: bool, watch: bool, interval: float) -> int:
                 print(flush=True)
         if not watch:
             return 0
-        time.sleep(interval)
+        time.sleep(interval)  # --watch: a synchronous CLI loop until Ctrl-C
 
 
 def print_status(status: dict[str, Any]) -> None:

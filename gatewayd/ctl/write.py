@@ -13,7 +13,20 @@ import time
 from decimal import Decimal, InvalidOperation
 
 from gatewayd.errors import GatewayError
-from gatewayd.model import Array, Config, CType, Direction, Prim, Result, Scalar, String, StructType, Time, Value
+from gatewayd.model import (
+    Array,
+    Config,
+    CType,
+    Direction,
+    Prim,
+    Result,
+    Scalar,
+    Segment,
+    String,
+    StructType,
+    Time,
+    Value,
+)
 from gatewayd.shm import client
 from gatewayd.shm.layout import Layout, layout_of
 
@@ -77,6 +90,27 @@ def _scalar(prim: Prim, text: str) -> Value:
     return value
 
 
+def parse_assignments(segment: Segment, assignments: list[str]) -> dict[str, Value]:
+    """FIELD=VALUE words as typed values of the segment's fields; ValueSyntax says what is wrong."""
+    values: dict[str, Value] = {}
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise ValueSyntax(f"{item!r}: write FIELD=VALUE")
+        try:
+            field = segment.field(name)
+        except KeyError:
+            known = ", ".join(f.name for f in segment.fields)
+            raise ValueSyntax(f"{segment.name} has no field {name!r} (fields: {known})") from None
+        try:
+            values[name] = parse_value(field.type, text)
+        except ValueSyntax as exc:
+            raise ValueSyntax(f"{segment.name}.{name}: {exc}") from None
+        if field.target is None:
+            print(f"note: {segment.name}.{name} has no `to:`; it never reaches the device", file=sys.stderr)
+    return values
+
+
 def run(
     config: Config,
     segment_name: str,
@@ -98,25 +132,11 @@ def run(
         print(f"gatewayctl: {segment_name} is a to_ros segment; only to_device segments take commands",
               file=sys.stderr)
         return EX_USAGE
-    values: dict[str, Value] = {}
-    for item in assignments:
-        name, sep, text = item.partition("=")
-        if not sep:
-            print(f"gatewayctl: {item!r}: write FIELD=VALUE", file=sys.stderr)
-            return EX_USAGE
-        try:
-            field = segment.field(name)
-        except KeyError:
-            known = ", ".join(f.name for f in segment.fields)
-            print(f"gatewayctl: {segment_name} has no field {name!r} (fields: {known})", file=sys.stderr)
-            return EX_USAGE
-        try:
-            values[name] = parse_value(field.type, text)
-        except ValueSyntax as exc:
-            print(f"gatewayctl: {segment_name}.{name}: {exc}", file=sys.stderr)
-            return EX_USAGE
-        if field.target is None:
-            print(f"note: {segment_name}.{name} has no `to:`; it never reaches the device", file=sys.stderr)
+    try:
+        values = parse_assignments(segment, assignments)
+    except ValueSyntax as exc:
+        print(f"gatewayctl: {exc}", file=sys.stderr)
+        return EX_USAGE
     layout = layout_of(segment)
     seq = client.write(segment_name, layout, values)
     # An advance of the writer sequence commands every level field: show the whole command, not just the change.
@@ -140,7 +160,7 @@ def _hold(name: str, layout: Layout, values: dict[str, Value], seconds: float, d
     signal.signal(signal.SIGTERM, _interrupt)  # a supervisor's TERM releases the hold like Ctrl-C does
     try:
         while end is None or time.monotonic() < end:
-            time.sleep(period)
+            time.sleep(period)  # a synchronous CLI loop, bounded by --hold or Ctrl-C; no event loop here
             client.write(name, layout, values)
     except KeyboardInterrupt:
         pass
@@ -159,6 +179,6 @@ def _await_report(name: str, layout: Layout, seq: int, wait: float) -> int:
         if meta.applied_seq >= seq and meta.result is not Result.NONE:
             print(f"{name}: gatewayd reports {meta.result.name} for seq {meta.applied_seq}")
             return 0 if meta.result in (Result.APPLIED, Result.CLAMPED) else 1
-        time.sleep(0.02)
+        time.sleep(0.02)  # polling the sidecar for the daemon's report, bounded by `wait`
     print(f"{name}: no report from gatewayd within {wait:g} s (is it running?)", file=sys.stderr)
     return EX_TEMPFAIL
