@@ -116,6 +116,12 @@ def print_status(status: dict[str, Any]) -> None:
     for name, bus in status["buses"].items():
         print(f"  bus {name} ({bus['kind']}): {'up' if bus['up'] else 'DOWN'}, connects {bus['connects']}, "
               f"reconnects {bus['reconnects']}, failures {bus['failures']}")
+        if "traffic" in bus:
+            t = bus["traffic"]
+            per_unit = ", ".join(f"unit {u}: {n}" for u, n in t["timeouts"].items()) or "none"
+            print(f"    utilisation {t['utilisation'] * 100:.1f} %, {t['transactions_per_s']:g} transactions/s, "
+                  f"CRC errors {t['crc_errors']}, frame errors {t['frame_errors']}, junk bytes {t['junk_bytes']}, "
+                  f"timeouts: {per_unit}")
     for name, dev in status["devices"].items():
         print(f"  device {name} on {dev['bus']}: {dev['state']}, poll {dev['poll_ms']:g} ms (achieved "
               f"{dev['period_ms']:g} ms), latency {dev['latency_ms']:g} ms, polls {dev['polls']}, errors "

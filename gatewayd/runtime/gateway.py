@@ -172,16 +172,23 @@ class Gateway:
             text += f"; DEGRADED: {len(failed)} segment(s) failed ({', '.join(n for n, _ in failed)})"
         return text
 
+    @staticmethod
+    def _bus_status(link: BusLink) -> dict[str, Any]:
+        entry: dict[str, Any] = {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
+                                 "reconnects": link.stats.reconnects, "failures": link.stats.failures}
+        traffic = getattr(link.driver, "stats", None)  # drivers that count their traffic (RTU, ...)
+        if traffic is not None and hasattr(traffic, "as_json"):
+            entry["traffic"] = traffic.as_json()
+        if link.arbiter is not None:
+            entry["turns"] = link.arbiter.grants
+        return entry
+
     def status(self) -> dict[str, Any]:
         """The whole picture for `gatewayctl status`."""
         return {
             "map": str(self.config.path),
             "uptime_s": round(time.monotonic() - self.started_at, 1),
             "summary": self.summary(),
-            "buses": {
-                n: {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
-                    "reconnects": link.stats.reconnects, "failures": link.stats.failures}
-                for n, link in self._links.items()
-            },
+            "buses": {n: self._bus_status(link) for n, link in self._links.items()},
             "devices": {n: t.status() for n, t in self._tasks.items()},
         }
