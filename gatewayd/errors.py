@@ -4,6 +4,7 @@
     ├── ConfigError            the map is invalid; carries every Problem found (exit 78, EX_CONFIG)
     ├── TransportError         the link to a bus failed: connect refused, connection lost, port gone
     │   └── DeviceTimeout      a request got no answer within the timeout
+    │       └── FrameError     the answer was unusable: CRC error, or a frame that does not fit the request
     ├── DeviceError            the device answered, but with a protocol exception (e.g. Modbus code 2)
     ├── EncodeError            a value cannot be put on the wire (NaN, out of the encoding's range)
     └── SegmentError           a shm segment or semaphore cannot be created, opened or used
@@ -23,7 +24,11 @@ class GatewayError(Exception):
 
 @dataclass(frozen=True, slots=True)
 class Problem:
-    """One mistake in a map, located at the offending YAML value (1-based line and column)."""
+    """One mistake in a map, located at the offending YAML value (1-based line and column).
+
+    `via` names the device whose `profile:` pulled in the file, for problems inside a device profile
+    (`path` is then relative to the profile file).
+    """
 
     file: str
     line: int
@@ -32,13 +37,15 @@ class Problem:
     message: str
     hint: str | None = None
     warning: bool = False
+    via: str | None = None
 
     def __str__(self) -> str:
         where = f"{self.file}:{self.line}:{self.column}: "
+        via = f"(via {self.via}) " if self.via else ""
         key = f"{self.path}: " if self.path else ""
         hint = f" ({self.hint})" if self.hint else ""
         kind = "warning: " if self.warning else ""
-        return f"{where}{kind}{key}{self.message}{hint}"
+        return f"{where}{kind}{via}{key}{self.message}{hint}"
 
 
 class ConfigError(GatewayError):
@@ -55,6 +62,15 @@ class TransportError(GatewayError):
 
 class DeviceTimeout(TransportError):
     """A request got no answer in time."""
+
+
+class FrameError(DeviceTimeout):
+    """A reply arrived but could not be used (CRC error, wrong length, unit, function or echo).
+
+    A subclass of DeviceTimeout on purpose: as with silence, the request failed and nothing is known about
+    the device's state, so the unit is backed off on its own and the link (a shared RS-485 line) stays up.
+    Modbus masters treat a corrupt reply like no reply (Modbus over serial line v1.02, 2.4.1).
+    """
 
 
 class DeviceError(GatewayError):

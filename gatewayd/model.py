@@ -281,7 +281,12 @@ Value: TypeAlias = bool | int | float | str | tuple["Value", ...] | Mapping[str,
 
 @dataclass(frozen=True, slots=True)
 class Field:
-    """One member of a segment's struct, with where it is read from and/or written to."""
+    """One member of a segment's struct, with where it is read from and/or written to.
+
+    `constant` (the map's `value:`) makes a to_device field a fixed setting of the device, such as a
+    communication watchdog: written whenever outputs are restored (at startup and after every loss of contact,
+    before safe values), never taken from the segment (what ROS writes there is ignored).
+    """
 
     name: str
     type: CType
@@ -295,6 +300,7 @@ class Field:
     on_range: OnRange = OnRange.CLAMP
     once: bool = False
     safe: Value | None = None
+    constant: Value | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -374,7 +380,9 @@ class ModbusRtuBus:
     """A Modbus RTU line (RS-485 or RS-232): one master (gatewayd), many unit ids, one request at a time.
 
     `silence` is the inter-frame gap the master keeps before each request: 3.5 character times, or the spec's
-    fixed 1.75 ms above 19200 baud (None = that default; real devices sometimes need more).
+    fixed 1.75 ms above 19200 baud (None = that default; real devices sometimes need more). `turnaround` is
+    how long the line stays quiet after a broadcast (unit 0) write, which no slave answers, so that every
+    slave has handled it before the next request (the spec's "turnaround delay", typically 100-200 ms).
     """
 
     name: str
@@ -385,6 +393,7 @@ class ModbusRtuBus:
     bytesize: int = 8
     timeout: float = 0.2
     silence: float | None = None
+    turnaround: float = 0.1
     rs485: Rs485 = Rs485()
     backoff_min: float = 0.1
     backoff_max: float = 10.0

@@ -114,3 +114,16 @@ def test_recreated_segment_zero_is_baseline_content_is_command() -> None:
     assert t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.1).writes == {}
     t.rebaseline()
     assert t.observe({"pulse": False, "speed": 2.0}, seq=0, now=0.2).writes == {"speed": 2.0}
+
+
+def test_constants_are_settings_not_commands() -> None:
+    """A `value:` field is written on restore and never taken from what the writer puts in the segment."""
+    watchdog = Field("watchdog_ms", Scalar(Prim.UINT), target=Register(Table.HOLDING, 16, Encoding.UINT16),
+                     constant=500)
+    seg = Segment("io", Direction.TO_DEVICE, (*_segment().fields, watchdog), deadman=None)
+    t = CommandTracker(seg)
+    assert t.constants() == {"watchdog_ms": 500}
+    assert "watchdog_ms" not in t.safe_values()
+    t.observe({"pulse": False, "speed": 0.0, "watchdog_ms": 0}, seq=0, now=0.0)
+    d = t.observe({"pulse": False, "speed": 0.0, "watchdog_ms": 9999}, seq=1, now=0.1)
+    assert "watchdog_ms" not in d.writes

@@ -6,7 +6,9 @@
 
 Problems carry the file as the caller gave it, a 1-based line and column of the offending value (the key, for
 unknown keys and names; the parent mapping, for missing keys) and the dotted key path. docs/config.md lists
-every key.
+every key. Devices that say `profile:` are expanded here, from `profiles.d/` next to the map or the shipped
+`gatewayd/profiles/` (docs/profiles.md); a problem inside a profile is located in the profile's file and names
+the device (`Problem.via`).
 """
 
 from __future__ import annotations

@@ -1,20 +1,27 @@
-"""Checks across the whole map: segment names unique on the machine, and no register written twice."""
+"""Checks across the whole map: segment names unique on the machine, no register written twice, RTU lines that
+can carry their devices' polls."""
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from gatewayd.config.reading import Report
+from gatewayd.config.busload import NOTE_ABOVE, WARN_ABOVE, BusLoad, estimate
+from gatewayd.config.reading import Report, join
 from gatewayd.config.structs import StructTable
 from gatewayd.config.wire import span
 from gatewayd.config.yamlmarks import Node, ScalarNode
-from gatewayd.model import Field, Table
+from gatewayd.model import Bus, Device, Field, ModbusRtuBus, Table
 
 
 @dataclass(frozen=True, slots=True)
 class Write:
-    """The wire units one field's `to:` writes: registers (or bits) start..end of one table of one unit."""
+    """The wire units one field's `to:` writes: registers (or bits) start..end of one table of one unit.
+
+    Writes of one `group` (a profile device, whose own overlaps are reported inside its profile) are not
+    compared with each other.
+    """
 
     bus: str
     unit_id: int
@@ -23,6 +30,7 @@ class Write:
     end: int
     at: Node
     path: str
+    group: str | None = None
 
     def overlaps(self, other: Write) -> bool:
         """True if the two writes share a wire unit."""
@@ -40,21 +48,24 @@ class Sites:
 
     segments: list[tuple[ScalarNode, str]] = field(default_factory=list)
     writes: list[Write] = field(default_factory=list)
+    from_profiles: set[str] = field(default_factory=set)  # segment paths a device's profile gave it
 
-    def add_write(self, bus: str, unit_id: int, target_field: Field, at: Node, path: str) -> None:
+    def add_write(
+        self, bus: str, unit_id: int, target_field: Field, at: Node, path: str, group: str | None = None
+    ) -> None:
         """Record the units a parsed field writes on (bus, unit_id)."""
         target = target_field.target
         if target is None:
             return
         units = span(target_field.type, target)
         end = target.address + units - 1
-        self.writes.append(Write(bus, unit_id, target.table, target.address, end, at, path))
+        self.writes.append(Write(bus, unit_id, target.table, target.address, end, at, path, group))
 
 
 def check_all(report: Report, sites: Sites, types: StructTable) -> None:
     """Record every cross-device problem, each at its second occurrence, naming the first."""
     _segment_names(report, sites, types)
-    _overlapping_writes(report, sites)
+    overlapping_writes(report, sites)
 
 
 def _segment_names(report: Report, sites: Sites, types: StructTable) -> None:
@@ -66,35 +77,68 @@ def _segment_names(report: Report, sites: Sites, types: StructTable) -> None:
             report.error(
                 key,
                 path,
-                f"segment name '{name}' is also a type name (types.{name} at {decl.line}:{decl.column})",
+                f"segment name '{name}' is also a type name (types.{name} at {report.where(decl)})",
                 "both become C struct names, which must differ",
             )
         if name in first:
             other, other_path = first[name]
-            report.error(
-                key,
-                path,
-                f"segment name '{name}' is already used by {other_path} at {other.line}:{other.column}",
-                "a segment name is a shm, semaphore and topic name: unique across all devices",
-            )
+            hint = "a segment name is a shm, semaphore and topic name: unique across all devices"
+            if path in sites.from_profiles:
+                hint += "; give the device a prefix:"
+            report.error(key, path, f"segment name '{name}' is already used by {other_path} at {report.where(other)}",
+                         hint)  # fmt: skip
         else:
             first[name] = (key, path)
 
 
-def _overlapping_writes(report: Report, sites: Sites) -> None:
+def overlapping_writes(report: Report, sites: Sites) -> None:
+    """Two writes to one register of one unit, at the second (also used within one profile device)."""
     groups: defaultdict[tuple[str, int, Table], list[Write]] = defaultdict(list)
     for write in sites.writes:
         groups[(write.bus, write.unit_id, write.table)].append(write)
     for (bus, unit_id, _), writes in groups.items():
         ordered = sorted(writes, key=lambda w: (w.at.line, w.at.column))
         for i, write in enumerate(ordered):
-            earlier = next((w for w in ordered[:i] if w.overlaps(write)), None)
+            earlier = next(
+                (w for w in ordered[:i] if w.overlaps(write) and (w.group is None or w.group != write.group)), None
+            )
             if earlier is None:
                 continue
             report.error(
                 write.at,
                 write.path,
                 f"writes {write.describe()} of {bus} unit {unit_id}, which {earlier.path} "
-                f"at {earlier.at.line}:{earlier.at.column} also writes ({earlier.describe()})",
+                f"at {report.where(earlier.at)} also writes ({earlier.describe()})",
                 "two commands to one register would overwrite each other",
             )
+
+
+def check_bus_load(
+    report: Report, buses: Sequence[Bus], nodes: Mapping[str, Node], devices: Sequence[Device]
+) -> None:
+    """Warn when an RTU line cannot carry its devices' polls (see gatewayd.config.busload), note when it is
+    nearly full."""
+    for bus in buses:
+        if not isinstance(bus, ModbusRtuBus) or bus.name not in nodes:
+            continue
+        load = estimate(bus, devices)
+        if load.utilisation <= NOTE_ABOVE:
+            continue
+        need = (
+            f"at {bus.baudrate} baud, {bus.bits_per_char} bits per character, its devices need "
+            f"{load.utilisation:.0%} of the line when every command changes in every poll (reads alone: "
+            f"{load.read_utilisation:.0%}): {_shares(load)}"
+        )
+        if load.utilisation > WARN_ABOVE:
+            hint = "poll less often, raise the baud rate or share the devices out over more lines"
+            report.warn(nodes[bus.name], join("buses", bus.name), f"{need}; their polls cannot all be met", hint)
+        else:
+            message = f"{need}; little room is left for retries and slow replies"
+            report.warn(nodes[bus.name], join("buses", bus.name), message)
+
+
+def _shares(load: BusLoad) -> str:
+    ranked = sorted(load.devices, key=lambda d: d.share, reverse=True)
+    return ", ".join(
+        f"{d.device} {d.share:.0%} ({d.transactions} transaction(s) every {d.poll * 1000:g}ms)" for d in ranked
+    )

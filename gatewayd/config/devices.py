@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from collections.abc import Collection, Mapping
+from dataclasses import dataclass
 
+from gatewayd.config.buses import SERIAL_KINDS
 from gatewayd.config.checks import Sites
 from gatewayd.config.fields import parse_field
 from gatewayd.config.hints import did_you_mean
@@ -24,11 +26,16 @@ from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import Device, Direction, Field, Segment, StructType, WriteFc
 
 DEVICE_KEYS = ("bus", "unit_id", "poll", "write_fc", "max_gap", "timeout", "segments")
+SETTING_KEYS = ("poll", "write_fc", "max_gap", "timeout")  # what a profile may give defaults for
+PROFILE_ONLY = {
+    key: f"'{key}' applies to devices with a profile: (docs/profiles.md)" for key in ("base", "prefix", "overrides")
+}
 SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after")
 FAST_POLL = 0.010
 DEFAULT_POLL = 1.0
 DEFAULT_UNIT_ID = 1
 DEFAULT_MAX_GAP = 8
+MAX_SERIAL_UNIT = 247
 
 ONLY_TO_DEVICE = {"deadman": "'deadman' guards commands, so it applies to to_device segments only"}
 ONLY_TO_ROS = {
@@ -45,12 +52,30 @@ WRITERS = "gatewayctl write and writers built for gatewayd advance it"
 Writes = list[tuple[str, Node, Field]]
 
 
+@dataclass(frozen=True, slots=True)
+class Settings:
+    """A device's link and timing settings, whether written in the map or defaulted by a profile."""
+
+    bus: str | None
+    unit_id: int
+    poll: float
+    write_fc: WriteFc
+    max_gap: int
+    timeout: float | None
+
+    def device(self, name: str, segments: tuple[Segment, ...]) -> Device | None:
+        """The Device with these settings, or None when the bus is unknown."""
+        if self.bus is None:
+            return None
+        return Device(name, self.bus, self.unit_id, self.poll, segments, self.write_fc, self.max_gap, self.timeout)
+
+
 def parse_device(
     report: Report,
     name: str,
     node: Node,
     path: str,
-    bus_names: Collection[str],
+    bus_kinds: Mapping[str, str | None],
     structs: Mapping[str, StructType],
     sites: Sites,
 ) -> Device | None:
@@ -58,10 +83,18 @@ def parse_device(
     mapping = as_map(report, node, path)
     if mapping is None:
         return None
-    check_keys(report, mapping, path, DEVICE_KEYS)
-    bus = _bus_name(report, mapping, path, bus_names)
+    check_keys(report, mapping, path, DEVICE_KEYS, PROFILE_ONLY)
+    settings = parse_settings(report, mapping, path, bus_kinds)
+    segments = _segments(report, mapping, path, structs, sites, (settings.bus, settings.unit_id))
+    if segments is None or not check_unit(report, mapping, path, bus_kinds, settings, segments):
+        return None
+    return settings.device(name, segments)
+
+
+def parse_settings(report: Report, mapping: MapNode, path: str, bus_kinds: Mapping[str, str | None]) -> Settings:
+    """Bus, unit id, poll, write_fc, max_gap and timeout of a device mapping (defaults where absent)."""
+    bus = _bus_name(report, mapping, path, bus_kinds)
     unit_id = get_int(report, mapping, "unit_id", path, 0, 255)
-    unit_id = DEFAULT_UNIT_ID if unit_id is None else unit_id
     poll = get_duration(report, mapping, "poll", path) or DEFAULT_POLL
     poll_node = value_of(report, mapping, "poll", path)
     if poll < FAST_POLL and isinstance(poll_node, ScalarNode):
@@ -74,21 +107,58 @@ def parse_device(
     write_fc = get_choice(report, mapping, "write_fc", path, WriteFc) or WriteFc.AUTO
     max_gap = get_int(report, mapping, "max_gap", path, 0, 65535)
     timeout = get_duration(report, mapping, "timeout", path)
-    segments = _segments(report, mapping, path, structs, sites, (bus, unit_id))
-    if bus is None or segments is None:
-        return None
-    return Device(
-        name, bus, unit_id, poll, segments, write_fc, DEFAULT_MAX_GAP if max_gap is None else max_gap, timeout
+    return Settings(
+        bus,
+        DEFAULT_UNIT_ID if unit_id is None else unit_id,
+        poll,
+        write_fc,
+        DEFAULT_MAX_GAP if max_gap is None else max_gap,
+        timeout,
     )
 
 
-def _bus_name(report: Report, mapping: MapNode, path: str, bus_names: Collection[str]) -> str | None:
+def check_unit(
+    report: Report,
+    mapping: MapNode,
+    path: str,
+    bus_kinds: Mapping[str, str | None],
+    settings: Settings,
+    segments: tuple[Segment, ...],
+) -> bool:
+    """Serial lines address units 1..247, and 0 broadcasts: no reply comes, so it suits commands only."""
+    kind = bus_kinds.get(settings.bus) if settings.bus is not None else None
+    at = value_of(report, mapping, "unit_id", path)
+    if kind not in SERIAL_KINDS or at is None:
+        return True
+    where = join(path, "unit_id")
+    if settings.unit_id > MAX_SERIAL_UNIT:
+        report.error(
+            at,
+            where,
+            f"unit_id {settings.unit_id} is out of range 1..{MAX_SERIAL_UNIT} on {kind} bus '{settings.bus}'",
+            "a serial line addresses units 1..247 (248..255 are reserved); 0 broadcasts commands",
+        )
+        return False
+    read = next((s for s in segments if s.direction is Direction.TO_ROS), None)
+    if settings.unit_id == 0 and read is not None:
+        report.error(
+            at,
+            where,
+            f"unit_id 0 is the broadcast address: no device answers it, so to_ros segment '{read.name}' "
+            "can never be read",
+            "broadcast suits devices with only to_device segments; give this device its own unit id 1..247",
+        )
+        return False
+    return True
+
+
+def _bus_name(report: Report, mapping: MapNode, path: str, bus_kinds: Collection[str]) -> str | None:
     bus = get_str(report, mapping, "bus", path, required=True)
-    if bus is None or bus in bus_names:
+    if bus is None or bus in bus_kinds:
         return bus
     at = value_of(report, mapping, "bus", path) or mapping
-    hint = did_you_mean(bus, bus_names) or (
-        f"buses: {', '.join(sorted(bus_names))}" if bus_names else "declare it under buses:"
+    hint = did_you_mean(bus, bus_kinds) or (
+        f"buses: {', '.join(sorted(bus_kinds))}" if bus_kinds else "declare it under buses:"
     )
     report.error(at, join(path, "bus"), f"unknown bus '{bus}'", hint)
     return None

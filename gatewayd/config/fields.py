@@ -22,9 +22,9 @@ from gatewayd.config.structs import get_type
 from gatewayd.config.values import bounds, safe_value
 from gatewayd.config.wire import parse_wire
 from gatewayd.config.yamlmarks import MapNode, Node
-from gatewayd.model import CType, Direction, Encoding, Field, OnRange, Prim, Register, Scalar, StructType
+from gatewayd.model import CType, Direction, Encoding, Field, OnRange, Prim, Register, Scalar, StructType, Value
 
-FIELD_KEYS = ("type", "from", "to", "scale", "offset", "unit", "min", "max", "on_range", "once", "safe")
+FIELD_KEYS = ("type", "from", "to", "scale", "offset", "unit", "min", "max", "on_range", "once", "safe", "value")
 
 # Keys that belong to one direction only, and why, as said when they appear on the other.
 ONLY_TO_ROS = {
@@ -37,6 +37,8 @@ ONLY_TO_DEVICE = {
     "on_range": "'on_range' says what an out-of-range command does, so it applies to to_device fields only",
     "once": "'once' marks a command that is never replayed, so it applies to to_device fields only",
     "safe": "'safe' is written to the device when commands stop, so it applies to to_device fields only",
+    "value": "'value' makes a field a constant setting written to the device, so it applies to to_device fields "
+    "only",
 }
 
 
@@ -70,8 +72,9 @@ def parse_field(
     safe = None
     if safe_node is not None and ctype is not None:
         safe = safe_value(report, safe_node, join(path, "safe"), ctype, target, (scale, offset, lo, hi))
+    constant_ok, constant = _constant(report, mapping, path, (direction, ctype), wires, (scale, offset, lo, hi))
     unit = get_str(report, mapping, "unit", path)
-    if ctype is None or wires is None:
+    if ctype is None or wires is None or not constant_ok:
         return None
     return Field(
         name=name,
@@ -86,8 +89,42 @@ def parse_field(
         on_range=on_range,
         once=once,
         safe=safe,
+        constant=constant,
     )
 
+
+def _constant(
+    report: Report,
+    mapping: MapNode,
+    path: str,
+    kind: tuple[Direction | None, CType | None],
+    wires: tuple[Register | None, Register | None] | None,
+    scaling: tuple[Fraction, Fraction, Fraction | None, Fraction | None],
+) -> tuple[bool, Value | None]:
+    """(True, the field's constant `value` or None), or (False, None) when it is wrong (recorded).
+
+    A constant is a setting of the device (a watchdog timeout, a mode), written whenever outputs are restored
+    and never taken from the segment, so it needs `to:` and takes neither `once` nor `safe`.
+    """
+    direction, ctype = kind
+    node = value_of(report, mapping, "value", path)
+    if node is None or direction is Direction.TO_ROS:  # on a to_ros field it is already reported as misplaced
+        return True, None
+    target = wires[1] if wires is not None else None
+    ok = True
+    if wires is not None and target is None:
+        report.error(node, join(path, "value"), "a constant 'value' is written to the device, so the field needs 'to:'")
+        ok = False
+    for key, why in (("once", "it is written at startup and after every reconnect"),
+                     ("safe", "it is all the device ever gets from this field")):  # fmt: skip
+        entry = mapping.entry(key)
+        if entry is not None:
+            report.error(entry.key, join(path, key), f"'{key}' does not apply to a constant 'value': {why}")
+            ok = False
+    if ctype is None:
+        return False, None
+    constant = safe_value(report, node, join(path, "value"), ctype, target, scaling, "value")
+    return (False, None) if constant is None or not ok else (True, constant)
 
 def _wires(
     report: Report, mapping: MapNode, path: str, direction: Direction | None, ctype: CType | None

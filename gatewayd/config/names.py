@@ -32,11 +32,13 @@ _WHY = {
     "field": "field names become C struct members and ROS message fields",
     "member": "member names become C struct members and ROS message fields",
     "type": "type names become C struct names and ROS message names",
+    "parameter": "parameter names are keys of the devices that use the profile",
 }
 
 
 def check_name(report: Report, key: ScalarNode, path: str, what: str) -> bool:
-    """True if `key` may name a `what` (segment, device, bus, field, member, type); else records why not."""
+    """True if `key` may name a `what` (segment, device, bus, field, member, type, parameter); else records why
+    not."""
     name = key.text
     rule = "letters, digits and _, not starting with a digit, at most 200 characters"
     if IDENTIFIER.fullmatch(name) is None:

@@ -1,45 +1,50 @@
-"""The whole map — gateway settings, buses, devices and their segments — into one validated Config."""
+"""The whole map — gateway settings, buses, devices (explicit or from profiles) and their segments — into one
+validated Config."""
 
 from __future__ import annotations
 
 import re
-from collections.abc import Collection, Mapping
 from pathlib import Path
 
-from gatewayd.config.checks import Sites, check_all
+from gatewayd.config.buses import BUS_KINDS, MODBUS_TCP_KEYS, parse_buses
+from gatewayd.config.checks import Sites, check_all, check_bus_load
 from gatewayd.config.devices import parse_device
-from gatewayd.config.hints import did_you_mean
+from gatewayd.config.expand import Profiles
 from gatewayd.config.names import check_name
+from gatewayd.config.profiles import ProfileLibrary
 from gatewayd.config.reading import (
     Report,
     as_map,
     check_keys,
     get_duration,
-    get_int,
     get_map,
     get_str,
     join,
     value_of,
 )
 from gatewayd.config.structs import StructTable
-from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, compose
+from gatewayd.config.yamlmarks import MapNode, ScalarNode, compose
 from gatewayd.errors import Problem
-from gatewayd.model import Bus, Config, Device, GatewaySettings, ModbusTcpBus, ShmSettings, StructType
+from gatewayd.model import Config, Device, GatewaySettings, ShmSettings
+
+__all__ = ["BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS", "parse_map"]
 
 TOP_KEYS = ("gateway", "types", "buses", "devices")
 EXTENSION_PREFIX = "x-"  # top-level keys the parser ignores: a place for YAML anchors (`x-defaults: &d`)
 GATEWAY_KEYS = ("shm", "control_socket")
 SHM_KEYS = ("mode", "group", "lock_timeout")
-BUS_KINDS = ("modbus_tcp",)
-MODBUS_TCP_KEYS = ("kind", "host", "port", "timeout", "backoff")
 _MODE = re.compile(r"[0-7]{3,4}")
 
 
-def parse_map(text: str, file: str) -> tuple[Config | None, list[Problem]]:
-    """The Config of a map's text (None if any error) and every problem, errors and warnings, in file order."""
+def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tuple[Config | None, list[Problem]]:
+    """The Config of a map's text (None if any error) and every problem, errors and warnings, in file order.
+
+    Profiles come from `library`, by default `profiles.d/` next to `file` and then the shipped ones.
+    """
     report = Report(file)
     root, problems = compose(text, file)
-    report.problems.extend(problems)
+    for problem in problems:
+        report.add(problem)
     if root is None:
         if not problems:
             report.error(ScalarNode(1, 1, None, ""), "", "the map is empty", "it needs buses: and devices:")
@@ -51,14 +56,18 @@ def parse_map(text: str, file: str) -> tuple[Config | None, list[Problem]]:
     check_keys(report, top, "", (*TOP_KEYS, *extensions))
     gateway = _gateway(report, top)
     structs = StructTable(report, get_map(report, top, "types", ""))
-    buses, bus_names = _buses(report, top)
+    buses = parse_buses(report, top)
     sites = Sites()
-    devices = _devices(report, top, bus_names, structs, sites)
+    profiles = Profiles(library or ProfileLibrary.for_map(file), buses.kinds, structs, sites)
+    devices_node = get_map(report, top, "devices", "", required=True)
+    profiles.declare_types(report, devices_node)
+    devices = _devices(report, devices_node, structs, sites, profiles)
     types = structs.all()
     check_all(report, sites, structs)
+    check_bus_load(report, buses.buses, buses.nodes, devices)
     if report.has_errors:
         return None, report.in_file_order()
-    return Config(Path(file), gateway, buses, devices, types), report.in_file_order()
+    return Config(Path(file), gateway, buses.buses, devices, types), report.in_file_order()
 
 
 def _gateway(report: Report, top: MapNode) -> GatewaySettings:
@@ -107,74 +116,9 @@ def _mode(report: Report, node: MapNode, path: str) -> int | None:
     return mode
 
 
-def _buses(report: Report, top: MapNode) -> tuple[tuple[Bus, ...], set[str]]:
-    """The valid buses, and every declared bus name (so a broken bus is not also an 'unknown bus')."""
-    node = get_map(report, top, "buses", "", required=True)
-    buses: list[Bus] = []
-    names: set[str] = set()
-    for entry in node.entries if node is not None else ():
-        path = join("buses", entry.name)
-        names.add(entry.name)
-        named = check_name(report, entry.key, path, "bus")
-        bus = _bus(report, entry.name, entry.value, path)
-        if bus is not None and named:
-            buses.append(bus)
-    return tuple(buses), names
-
-
-def _bus(report: Report, name: str, node: Node, path: str) -> Bus | None:
-    mapping = as_map(report, node, path)
-    if mapping is None:
-        return None
-    kind = get_str(report, mapping, "kind", path, required=True)
-    if kind is None:
-        return None
-    if kind not in BUS_KINDS:
-        at = value_of(report, mapping, "kind", path) or mapping
-        message = f"unknown bus kind '{kind}'; known kinds: {', '.join(BUS_KINDS)}"
-        report.error(at, join(path, "kind"), message, did_you_mean(kind, BUS_KINDS))
-        return None
-    check_keys(report, mapping, path, MODBUS_TCP_KEYS)
-    host = get_str(report, mapping, "host", path, required=True)
-    port = get_int(report, mapping, "port", path, 1, 65535)
-    timeout = get_duration(report, mapping, "timeout", path)
-    backoff = _backoff(report, mapping, path)
-    if host is None or backoff is None:
-        return None
-    default = ModbusTcpBus(name, host)
-    return ModbusTcpBus(
-        name,
-        host,
-        default.port if port is None else port,
-        timeout or default.timeout,
-        backoff[0] or default.backoff_min,
-        backoff[1] or default.backoff_max,
-    )
-
-
-def _backoff(report: Report, bus: MapNode, path: str) -> tuple[float | None, float | None] | None:
-    """(min, max) reconnect backoff as given (None: default); None when min > max."""
-    node = get_map(report, bus, "backoff", path)
-    if node is None:
-        return None, None
-    path = join(path, "backoff")
-    check_keys(report, node, path, ("min", "max"))
-    lo = get_duration(report, node, "min", path)
-    hi = get_duration(report, node, "max", path)
-    default = ModbusTcpBus("", "")
-    if (lo or default.backoff_min) > (hi or default.backoff_max):
-        lo_node, hi_node = value_of(report, node, "min", path), value_of(report, node, "max", path)
-        lo_text = lo_node.text if isinstance(lo_node, ScalarNode) else "100ms (the default)"
-        hi_text = hi_node.text if isinstance(hi_node, ScalarNode) else "10s (the default)"
-        report.error(hi_node or lo_node or node, path, f"backoff min {lo_text} is greater than max {hi_text}")
-        return None
-    return lo, hi
-
-
 def _devices(
-    report: Report, top: MapNode, bus_names: Collection[str], structs: Mapping[str, StructType], sites: Sites
+    report: Report, node: MapNode | None, structs: StructTable, sites: Sites, profiles: Profiles
 ) -> tuple[Device, ...]:
-    node = get_map(report, top, "devices", "", required=True)
     if node is None:
         return ()
     if not node.entries:
@@ -183,7 +127,11 @@ def _devices(
     for entry in node.entries:
         path = join("devices", entry.name)
         named = check_name(report, entry.key, path, "device")
-        device = parse_device(report, entry.name, entry.value, path, bus_names, structs, sites)
+        value = entry.value
+        if isinstance(value, MapNode) and value.entry("profile") is not None:
+            device = profiles.device(report, entry.name, value, path)
+        else:
+            device = parse_device(report, entry.name, value, path, profiles.bus_kinds, structs.view(""), sites)
         if device is not None and named:
             devices.append(device)
     return tuple(devices)

@@ -20,32 +20,54 @@ E = TypeVar("E", bound=enum.Enum)
 
 
 class Report:
-    """The problems found in one file, errors and warnings alike."""
+    """The problems found in one map (and in the profiles its devices use), errors and warnings alike.
+
+    A problem is located in the file of the node it is about (a node read from a profile names the profile);
+    `in_file_order` sorts by each problem's order key, its position unless `add` was given another.
+    """
 
     def __init__(self, file: str) -> None:
         self.file = file
-        self.problems: list[Problem] = []
+        self._found: list[tuple[tuple[int, ...], Problem]] = []
+
+    @property
+    def problems(self) -> list[Problem]:
+        """Every problem recorded, in the order found."""
+        return [p for _, p in self._found]
+
+    def add(self, problem: Problem, order: tuple[int, ...] | None = None) -> None:
+        """Record a problem built elsewhere (YAML reading, a profile); `order` defaults to its position."""
+        self._found.append((order or (problem.line, problem.column), problem))
+
+    def record(self, at: Node, path: str, message: str, hint: str | None, warning: bool) -> None:
+        """Record a problem located at a node (its first character); error and warn call this."""
+        self.add(Problem(at.file or self.file, at.line, at.column, path, message, hint, warning))
 
     def error(self, at: Node, path: str, message: str, hint: str | None = None) -> None:
         """Record an error located at a node (its first character)."""
-        self.problems.append(Problem(self.file, at.line, at.column, path, message, hint))
+        self.record(at, path, message, hint, False)
 
     def warn(self, at: Node, path: str, message: str, hint: str | None = None) -> None:
         """Record a warning: shown by validate, never fatal."""
-        self.problems.append(Problem(self.file, at.line, at.column, path, message, hint, warning=True))
+        self.record(at, path, message, hint, True)
 
     def invalid(self, at: Node, path: str, exc: Invalid) -> None:
         """Record an error raised by a pure parser (durations, type names)."""
         self.error(at, path, exc.message, exc.hint)
 
+    def where(self, at: Node) -> str:
+        """A node's position as another message names it: `LINE:COL` in this file, `FILE:LINE:COL` elsewhere."""
+        file = at.file or self.file
+        return f"{at.line}:{at.column}" if file == self.file else f"{file}:{at.line}:{at.column}"
+
     @property
     def has_errors(self) -> bool:
         """True if any problem is an error (then no Config is built)."""
-        return any(not p.warning for p in self.problems)
+        return any(not p.warning for _, p in self._found)
 
     def in_file_order(self) -> list[Problem]:
-        """Every problem sorted by position; problems at one position keep the order found."""
-        return sorted(self.problems, key=lambda p: (p.line, p.column))
+        """Every problem sorted by its order key; problems with equal keys keep the order found."""
+        return [p for _, p in sorted(self._found, key=lambda found: found[0])]
 
 
 def join(path: str, key: str) -> str:

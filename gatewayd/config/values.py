@@ -1,7 +1,8 @@
-"""Command limits and safe values of to_device fields: `min`, `max` and `safe`, checked against type and wire.
+"""Command limits, safe values and constants of to_device fields: `min`, `max`, `safe` and `value`.
 
-A safe value must be of the field's type, inside min..max, and (when the field has `to:`) representable in its
-wire encoding after inverting scale and offset — a safe value the runtime would refuse is no safe value.
+A safe value (or a constant `value`) must be of the field's type, inside min..max, and (when the field has
+`to:`) representable in its wire encoding after inverting scale and offset — a safe value the runtime would
+refuse is no safe value.
 """
 
 from __future__ import annotations
@@ -67,18 +68,20 @@ def safe_value(
     ctype: CType,
     register: Register | None,
     scaling: tuple[Fraction, Fraction, Fraction | None, Fraction | None],
+    label: str = "safe",
 ) -> Value | None:
-    """The safe value as the model holds it; `scaling` is (scale, offset, min, max) of the field."""
+    """The safe value (or constant: `label` "value") as the model holds it; `scaling` is (scale, offset, min,
+    max) of the field."""
     if isinstance(ctype, Array):
-        return _safe_array(report, node, path, ctype, register, scaling)
+        return _safe_array(report, node, path, ctype, register, scaling, label)
     if isinstance(ctype, StructType):
-        report.error(node, path, "struct fields cannot be written yet, so they have no safe value")
+        report.error(node, path, f"struct fields cannot be written yet, so they have no {label} value")
         return None
     if isinstance(ctype, String):
-        return _safe_string(report, node, path, ctype, register)
+        return _safe_string(report, node, path, ctype, register, label)
     if isinstance(ctype, Time):
         return _safe_time(report, node, path)
-    return _safe_scalar(report, node, path, ctype.prim, register, scaling)
+    return _safe_scalar(report, node, path, ctype.prim, register, scaling, label)
 
 
 def _safe_array(
@@ -88,15 +91,16 @@ def _safe_array(
     ctype: Array,
     register: Register | None,
     scaling: tuple[Fraction, Fraction, Fraction | None, Fraction | None],
+    label: str,
 ) -> Value | None:
     if not isinstance(node, SeqNode):  # one value for every element
-        one = safe_value(report, node, path, ctype.element, register, scaling)
+        one = safe_value(report, node, path, ctype.element, register, scaling, label)
         return None if one is None else (one,) * ctype.count
     if len(node.items) != ctype.count:
         report.error(node, path, f"needs {ctype.count} values for {type_name(ctype)}, got {len(node.items)}")
         return None
     values = [
-        safe_value(report, item, f"{path}[{i}]", ctype.element, register, scaling)
+        safe_value(report, item, f"{path}[{i}]", ctype.element, register, scaling, label)
         for i, item in enumerate(node.items)
     ]
     if any(v is None for v in values):
@@ -104,7 +108,9 @@ def _safe_array(
     return tuple(v for v in values if v is not None)
 
 
-def _safe_string(report: Report, node: Node, path: str, ctype: String, register: Register | None) -> Value | None:
+def _safe_string(
+    report: Report, node: Node, path: str, ctype: String, register: Register | None, label: str
+) -> Value | None:
     """Text the wire carries whole: Latin-1 (one byte per character), within STRING[n] and the registers."""
     if not (isinstance(node, ScalarNode) and isinstance(node.value, str)):
         report.error(node, path, f"expected text, got {describe(node)}")
@@ -112,11 +118,11 @@ def _safe_string(report: Report, node: Node, path: str, ctype: String, register:
     try:
         size = len(node.value.encode("latin-1"))
     except UnicodeEncodeError:
-        report.error(node, path, "safe text must be Latin-1 (one byte per character on the wire)")
+        report.error(node, path, f"{label} text must be Latin-1 (one byte per character on the wire)")
         return None
     room = ctype.length if register is None else min(ctype.length, 2 * register.count)
     if size > room:
-        report.error(node, path, f"safe text is {size} characters; this field holds {room}")
+        report.error(node, path, f"{label} text is {size} characters; this field holds {room}")
         return None
     return node.value
 
@@ -148,19 +154,20 @@ def _safe_scalar(
     prim: Prim,
     register: Register | None,
     scaling: tuple[Fraction, Fraction, Fraction | None, Fraction | None],
+    label: str,
 ) -> Value | None:
     if prim is Prim.BOOL:
         if isinstance(node, ScalarNode) and isinstance(node.value, bool):
             return node.value
         report.error(node, path, f"expected true or false for BOOL, got {describe(node)}")
         return None
-    number = _number_of(report, node, path, "safe", prim)
+    number = _number_of(report, node, path, label, prim)
     if number is None:
         return None
     scale, offset, lo, hi = scaling
     if (lo is not None and number < lo) or (hi is not None and number > hi):
         shown = f"{_show(lo) if lo is not None else '-inf'}..{_show(hi) if hi is not None else 'inf'}"
-        report.error(node, path, f"safe {_show(number)} is outside min..max {shown}")
+        report.error(node, path, f"{label} {_show(number)} is outside min..max {shown}")
         return None
     raw_range = encoding_range(register.encoding) if register is not None else None
     if raw_range is not None:
@@ -169,7 +176,7 @@ def _safe_scalar(
             report.error(
                 node,
                 path,
-                f"safe {_show(number)} needs raw {raw}, which {register.encoding.value if register else ''} "
+                f"{label} {_show(number)} needs raw {raw}, which {register.encoding.value if register else ''} "
                 f"({raw_range[0]}..{raw_range[1]}) cannot hold",
             )
             return None

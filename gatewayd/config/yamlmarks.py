@@ -3,6 +3,8 @@
 PyYAML's `compose` gives nodes with marks; this module turns them into a small immutable tree the parser walks.
 Scalars are constructed with YAML 1.1 safe rules (so `0660` unquoted is the integer 432), but mapping keys are
 kept as their source text, so a field named `on` or `no` stays a name instead of becoming a boolean.
+Every node remembers the file it was read from, so a tree that mixes a map with a device profile still
+locates each problem in the right file.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ class ScalarNode:
     column: int
     value: object
     text: str
+    file: str = ""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -35,6 +38,7 @@ class SeqNode:
     line: int
     column: int
     items: tuple[Node, ...]
+    file: str = ""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -57,6 +61,7 @@ class MapNode:
     line: int
     column: int
     entries: tuple[Entry, ...]
+    file: str = ""
 
     def entry(self, key: str) -> Entry | None:
         """The entry of `key`, or None."""
@@ -119,11 +124,11 @@ class _Builder:
     def _build(self, node: yaml.Node, path: str) -> Node:
         line, col = node.start_mark.line + 1, node.start_mark.column + 1
         if isinstance(node, yaml.nodes.MappingNode):
-            return MapNode(line, col, self._entries(node, path))
+            return MapNode(line, col, self._entries(node, path), self.file)
         if isinstance(node, yaml.nodes.SequenceNode):
             items = tuple(self.node(n, f"{path}[{i}]") for i, n in enumerate(node.value))
-            return SeqNode(line, col, items)
-        return ScalarNode(line, col, self._scalar(node, path), str(node.value))
+            return SeqNode(line, col, items, self.file)
+        return ScalarNode(line, col, self._scalar(node, path), str(node.value), self.file)
 
     def _scalar(self, node: yaml.Node, path: str) -> object:
         try:
@@ -145,7 +150,7 @@ class _Builder:
                 continue
             name = str(key_node.value)
             sub = f"{path}.{name}" if path else name
-            key = ScalarNode(key_node.start_mark.line + 1, key_node.start_mark.column + 1, name, name)
+            key = ScalarNode(key_node.start_mark.line + 1, key_node.start_mark.column + 1, name, name, self.file)
             if name in own:
                 first = own[name].key
                 self._problem(key_node, sub, f"duplicate key '{name}' (first at {first.line}:{first.column})")

@@ -1,4 +1,4 @@
-"""`gatewayctl`: the technician's tool — validate, header, dump, status, write, clean, doctor.
+"""`gatewayctl`: the technician's tool — validate, header, dump, status, write, clean, doctor, profiles.
 
 Each command is a function `(args) -> int` so tests run them in-process. `dump`, `write` and `clean` use the
 segments directly and work while the daemon is hung or down; only `status` needs the control socket.
@@ -17,7 +17,7 @@ from gatewayd.config import validate
 from gatewayd.ctl import doctor, dump, write
 from gatewayd.ctl.control_client import request
 from gatewayd.defaults import EX_CONFIG, config_path
-from gatewayd.errors import ConfigError, GatewayError
+from gatewayd.errors import ConfigError, GatewayError, Problem
 from gatewayd.model import Config
 
 EX_USAGE = 64
@@ -34,9 +34,11 @@ def _load(args: argparse.Namespace, positional: str | None = None) -> Config:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    """Print every problem of a map; exit 78 if any is an error."""
+    """Print every problem of a map; exit 78 if any is an error. --expand prints the map, profiles expanded."""
     path = args.file or config_path(args.config)
     config, problems = validate(path)
+    if args.expand:
+        return _expand(path, config, problems)
     for p in problems:
         print(p)
     errors = sum(1 for p in problems if not p.warning)
@@ -47,6 +49,42 @@ def cmd_validate(args: argparse.Namespace) -> int:
     segs = len(config.segments())
     print(f"{path}: ok — {len(config.buses)} bus(es), {len(config.devices)} device(s), {segs} segment(s)"
           + (f", {warnings} warning(s)" if warnings else ""))
+    return 0
+
+
+def _expand(path: str, config: Config | None, problems: list[Problem]) -> int:
+    """The map with profiles expanded on stdout (pasteable YAML); problems on stderr."""
+    from gatewayd.config.render import render_map
+
+    for p in problems:
+        print(p, file=sys.stderr)
+    if config is None:
+        print(f"{path}: {sum(1 for p in problems if not p.warning)} error(s)", file=sys.stderr)
+        return EX_CONFIG
+    sys.stdout.write(render_map(config))
+    return 0
+
+
+def cmd_profiles(args: argparse.Namespace) -> int:
+    """List the profiles a map can use: shipped ones and those in profiles.d/ next to the map."""
+    from gatewayd.config.catalog import catalog
+    from gatewayd.config.profiles import ProfileLibrary
+
+    library = ProfileLibrary.for_map(args.file or config_path(args.config))
+    found = catalog(library)
+    for info in found:
+        source = info.source
+        shadows = f"  (shadows the shipped {source.shadows.file})" if source.shadows else ""
+        print(f"{source.name}  {source.file}{shadows}")
+        if info.description:
+            print(f"    {info.description}")
+        params = ", ".join(p.shown() for p in info.parameters) or "none"
+        print(f"    parameters: {params}")
+        segments = ", ".join(f"{name} ({direction})" for name, direction in info.segments) or "none"
+        print(f"    segments: {segments}")
+        for p in info.problems:
+            print(f"    {p}")
+    print(f"{len(found)} profile(s) from {library.searched()}")
     return 0
 
 
@@ -124,7 +162,9 @@ def parser() -> argparse.ArgumentParser:
         sp.set_defaults(fn=fn)
         return sp
 
-    add("validate", cmd_validate, "check a map; exit 78 on errors").add_argument("file", nargs="?")
+    sp = add("validate", cmd_validate, "check a map; exit 78 on errors")
+    sp.add_argument("file", nargs="?")
+    sp.add_argument("--expand", action="store_true", help="print the map with profiles expanded, as YAML")
     sp = add("header", cmd_header, "C header of the segment structs")
     sp.add_argument("file", nargs="?")
     sp.add_argument("-o", "--output")
@@ -143,6 +183,7 @@ def parser() -> argparse.ArgumentParser:
                     help="keep advancing the sequence (hold-to-run) for SECONDS, or until Ctrl-C")
     add("clean", cmd_clean, "unlink a map's segments").add_argument("file", nargs="?")
     add("doctor", cmd_doctor, "check users, modes and groups").add_argument("file", nargs="?")
+    add("profiles", cmd_profiles, "list the device profiles a map can use").add_argument("file", nargs="?")
     return p
 
 

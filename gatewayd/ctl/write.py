@@ -106,6 +106,9 @@ def parse_assignments(segment: Segment, assignments: list[str]) -> dict[str, Val
             values[name] = parse_value(field.type, text)
         except ValueSyntax as exc:
             raise ValueSyntax(f"{segment.name}.{name}: {exc}") from None
+        if field.constant is not None:
+            raise ValueSyntax(f"{segment.name}.{name} is a constant device setting (value: {field.constant!r} in "
+                              "the map); gatewayd writes it itself and ignores the segment")
         if field.target is None:
             print(f"note: {segment.name}.{name} has no `to:`; it never reaches the device", file=sys.stderr)
     return values

@@ -49,7 +49,13 @@ class CommandTracker:
 
     def __init__(self, segment: Segment) -> None:
         self._segment = segment
-        self._fields: tuple[Field, ...] = tuple(f for f in segment.fields if f.target is not None)
+        # Fields a writer commands; constants (`value:`) are device settings, never taken from the segment.
+        self._fields: tuple[Field, ...] = tuple(
+            f for f in segment.fields if f.target is not None and f.constant is None
+        )
+        self._constants = {
+            f.name: f.constant for f in segment.fields if f.target is not None and f.constant is not None
+        }
         self._seen: dict[str, Value] = {}
         self._desired: dict[str, Value] = {}  # level values commanded in this run (for replay)
         self._seq: int | None = None
@@ -74,6 +80,10 @@ class CommandTracker:
     def safe_values(self) -> dict[str, Value]:
         """Every field's safe value, for startup, shutdown, deadman expiry and comm-loss recovery."""
         return {f.name: f.safe for f in self._fields if f.safe is not None}
+
+    def constants(self) -> dict[str, Value]:
+        """Fixed device settings (e.g. a communication watchdog), written whenever outputs are restored."""
+        return dict(self._constants)
 
     def replay_values(self) -> dict[str, Value]:
         """Level values commanded in this run, to write again after a reconnect (nothing once it fired)."""

@@ -137,7 +137,8 @@ class DeviceTask:
                         slot.tracker.rebaseline()
                 if slot.tracker is not None and slot.shm.created:
                     # A fresh command segment starts out holding the safe values the device gets first.
-                    await slot.shm.seed(slot.layout.pack(slot.tracker.safe_values()))
+                    seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}
+                    await slot.shm.seed(slot.layout.pack(seed))
             except SegmentError as exc:
                 self._lose(slot, exc)
 
@@ -311,13 +312,17 @@ class DeviceTask:
     # -- ROS -> device ------------------------------------------------------------------------------------
 
     async def _restore_outputs(self) -> None:
-        """After startup or a loss of contact: safe values first, then the level commands of this run, unless
-        the deadman fired meanwhile (checked here too, since the writer may have gone quiet during the outage)."""
+        """After startup or a loss of contact: constants (device settings), then safe values, then the level
+        commands of this run unless the deadman fired meanwhile (checked here too: the writer may have gone
+        quiet during the outage)."""
         now = time.monotonic()
         for slot in self._slots:
             if slot.tracker is None:
                 continue
             slot.tracker.expire(now)
+            constants = slot.tracker.constants()
+            if constants:  # device settings first: e.g. the module's watchdog, before any output
+                await self._write(slot, constants)
             safe = slot.tracker.safe_values()
             if safe:
                 await self._write(slot, safe)

@@ -25,7 +25,7 @@ devices:
         direction: to_ros
         fields:
           speed: {type: REAL, from: {holding: 10}}
-# expect: 4:15: buses.arm.kind: unknown bus kind 'modbus'; known kinds: modbus_tcp (did you mean modbus_tcp?)
-# expect: 5:16: buses.can0.kind: unknown bus kind 'canopen'; known kinds: modbus_tcp
+# expect: 4:15: buses.arm.kind: unknown bus kind 'modbus'; known kinds: modbus_tcp, modbus_rtu, modbus_rtu_over_tcp, modbus_udp (did you mean modbus_udp?)
+# expect: 5:16: buses.can0.kind: unknown bus kind 'canopen'; known kinds: modbus_tcp, modbus_rtu, modbus_rtu_over_tcp, modbus_udp
 # expect: 8:10: devices.conveyor.bus: unknown bus 'plcc' (did you mean plc?)
 # expect: 22:10: devices.drive.bus: unknown bus 'elsewhere' (buses: arm, can0, plc)

@@ -1,0 +1,248 @@
+"""The `buses:` section: Modbus TCP, RTU (serial, RS-485), RTU over TCP and UDP links, each fully checked."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, replace
+
+from gatewayd.config.hints import did_you_mean
+from gatewayd.config.names import check_name
+from gatewayd.config.reading import (
+    Report,
+    as_map,
+    check_keys,
+    describe,
+    get_bool,
+    get_choice,
+    get_duration,
+    get_int,
+    get_map,
+    get_str,
+    join,
+    value_of,
+)
+from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.model import Bus, ModbusRtuBus, ModbusRtuOverTcpBus, ModbusTcpBus, ModbusUdpBus, Parity, Rs485
+
+BUS_KINDS = ("modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp")
+MODBUS_TCP_KEYS = ("kind", "host", "port", "timeout", "backoff")
+NETWORK_KEYS = MODBUS_TCP_KEYS  # modbus_rtu_over_tcp and modbus_udp take the same keys
+MODBUS_RTU_KEYS = (
+    "kind",
+    "device",
+    "baudrate",
+    "parity",
+    "stopbits",
+    "bytesize",
+    "timeout",
+    "silence",
+    "turnaround",
+    "rs485",
+    "backoff",
+)
+RS485_KEYS = ("mode", "rts_active_high", "delay_before_tx", "delay_before_rx")
+BACKOFF_KEYS = ("min", "max")
+# Kinds whose devices sit on a serial line: unit ids 1..247, and 0 is the broadcast address.
+SERIAL_KINDS = frozenset({"modbus_rtu", "modbus_rtu_over_tcp"})
+MIN_BAUD, MAX_BAUD = 300, 4_000_000
+
+_PARITY_WORDS = {"n": Parity.NONE, "none": Parity.NONE, "e": Parity.EVEN, "even": Parity.EVEN,
+                 "o": Parity.ODD, "odd": Parity.ODD}  # fmt: skip
+
+
+_NETWORK_CLASSES: dict[str, type[ModbusTcpBus | ModbusRtuOverTcpBus | ModbusUdpBus]] = {
+    "modbus_tcp": ModbusTcpBus,
+    "modbus_rtu_over_tcp": ModbusRtuOverTcpBus,
+    "modbus_udp": ModbusUdpBus,
+}
+
+
+class Rs485Mode(enum.Enum):
+    """How the transceiver's driver-enable is switched (stored in the model as its text)."""
+
+    AUTO = "auto"
+    IOCTL = "ioctl"
+    RTS = "rts"
+
+
+@dataclass(frozen=True, slots=True)
+class Buses:
+    """The valid buses, the kind of every declared bus (None when missing or unknown), and their nodes."""
+
+    buses: tuple[Bus, ...]
+    kinds: dict[str, str | None]
+    nodes: dict[str, Node]
+
+
+def parse_buses(report: Report, top: MapNode) -> Buses:
+    """Every bus of the map; a broken bus still has its name declared, so it is not also an 'unknown bus'."""
+    node = get_map(report, top, "buses", "", required=True)
+    buses: list[Bus] = []
+    kinds: dict[str, str | None] = {}
+    nodes: dict[str, Node] = {}
+    for entry in node.entries if node is not None else ():
+        path = join("buses", entry.name)
+        named = check_name(report, entry.key, path, "bus")
+        kinds[entry.name], bus = _bus(report, entry.name, entry.value, path)
+        nodes[entry.name] = entry.value
+        if bus is not None and named:
+            buses.append(bus)
+    return Buses(tuple(buses), kinds, nodes)
+
+
+def _bus(report: Report, name: str, node: Node, path: str) -> tuple[str | None, Bus | None]:
+    mapping = as_map(report, node, path)
+    if mapping is None:
+        return None, None
+    kind = get_str(report, mapping, "kind", path, required=True)
+    if kind is None:
+        return None, None
+    if kind not in BUS_KINDS:
+        at = value_of(report, mapping, "kind", path) or mapping
+        message = f"unknown bus kind '{kind}'; known kinds: {', '.join(BUS_KINDS)}"
+        report.error(at, join(path, "kind"), message, did_you_mean(kind, BUS_KINDS))
+        return None, None
+    if kind == "modbus_rtu":
+        return kind, _rtu(report, name, mapping, path)
+    return kind, _network(report, name, kind, mapping, path)
+
+
+def _network(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
+    """A bus reached over IP: Modbus TCP, RTU framing over TCP, or Modbus UDP."""
+    check_keys(report, mapping, path, NETWORK_KEYS)
+    host = get_str(report, mapping, "host", path, required=True)
+    port = get_int(report, mapping, "port", path, 1, 65535)
+    timeout = get_duration(report, mapping, "timeout", path)
+    backoff = _backoff(report, mapping, path)
+    if host is None or backoff is None:
+        return None
+    cls = _NETWORK_CLASSES[kind]
+    default = cls(name, host)
+    return cls(
+        name,
+        host,
+        default.port if port is None else port,
+        timeout or default.timeout,
+        backoff[0] or default.backoff_min,
+        backoff[1] or default.backoff_max,
+    )
+
+
+def _rtu(report: Report, name: str, mapping: MapNode, path: str) -> Bus | None:
+    """A serial line: port, character format, timing and RS-485 direction control."""
+    check_keys(report, mapping, path, MODBUS_RTU_KEYS)
+    device = get_str(report, mapping, "device", path, required=True)
+    baudrate = get_int(report, mapping, "baudrate", path, MIN_BAUD, MAX_BAUD)
+    parity_ok, parity = _parity(report, mapping, path)
+    stopbits = get_int(report, mapping, "stopbits", path, 1, 2)
+    bytesize = get_int(report, mapping, "bytesize", path, 7, 8)
+    timeout = get_duration(report, mapping, "timeout", path)
+    silence = get_duration(report, mapping, "silence", path)
+    turnaround = get_duration(report, mapping, "turnaround", path)
+    rs485 = _rs485(report, mapping, path)
+    backoff = _backoff(report, mapping, path)
+    if device is None or backoff is None or rs485 is None or not parity_ok:
+        return None
+    default = ModbusRtuBus(name, device)
+    bus = ModbusRtuBus(
+        name,
+        device,
+        baudrate=default.baudrate if baudrate is None else baudrate,
+        parity=default.parity if parity is None else parity,
+        stopbits=default.stopbits if stopbits is None else stopbits,
+        bytesize=default.bytesize if bytesize is None else bytesize,
+        timeout=timeout or default.timeout,
+        silence=silence,
+        turnaround=turnaround or default.turnaround,
+        rs485=rs485,
+        backoff_min=backoff[0] or default.backoff_min,
+        backoff_max=backoff[1] or default.backoff_max,
+    )
+    _check_silence(report, mapping, path, bus)
+    return bus
+
+
+def _parity(report: Report, mapping: MapNode, path: str) -> tuple[bool, Parity | None]:
+    """(False, None) when wrong (recorded), else (True, N, E or O — or none, even, odd; None when not given).
+
+    YAML 1.1 reads an unquoted `no`, `off` or `false` as a boolean, so those get their own message.
+    """
+    value = value_of(report, mapping, "parity", path)
+    if value is None:
+        return True, None
+    at = join(path, "parity")
+    raw = value.value if isinstance(value, ScalarNode) else None
+    if isinstance(value, ScalarNode) and isinstance(raw, bool):
+        hint = "write N for no parity" if not raw else "write E for even or O for odd parity"
+        boolean = str(raw).lower()
+        message = f"parity {value.text} is read as the boolean {boolean}, as YAML 1.1 reads unquoted {value.text}"
+        report.error(value, at, message, hint)
+        return False, None
+    if isinstance(raw, str) and raw.casefold() in _PARITY_WORDS:
+        return True, _PARITY_WORDS[raw.casefold()]
+    got = f"'{raw}'" if isinstance(raw, str) else describe(value)
+    report.error(value, at, f"parity {got} is not one of N, E, O", "N none, E even, O odd")
+    return False, None
+
+
+def _rs485(report: Report, mapping: MapNode, path: str) -> Rs485 | None:
+    """The transceiver's direction control; None when it is wrong."""
+    node = get_map(report, mapping, "rs485", path)
+    if node is None:
+        return None if value_of(report, mapping, "rs485", path) is not None else Rs485()
+    path = join(path, "rs485")
+    check_keys(report, node, path, RS485_KEYS)
+    mode = get_choice(report, node, "mode", path, Rs485Mode)
+    active_high = get_bool(report, node, "rts_active_high", path)
+    before_tx = get_duration(report, node, "delay_before_tx", path)
+    before_rx = get_duration(report, node, "delay_before_rx", path)
+    if mode in (None, Rs485Mode.AUTO):
+        for key in ("rts_active_high", "delay_before_tx", "delay_before_rx"):
+            entry = node.entry(key)
+            if entry is not None:
+                report.warn(entry.key, join(path, key), f"{key} has no effect in rs485 mode auto",
+                            "it applies to mode ioctl or rts")  # fmt: skip
+    if value_of(report, node, "mode", path) is not None and mode is None:
+        return None
+    default = Rs485()
+    return Rs485(
+        (mode or Rs485Mode.AUTO).value,
+        default.rts_active_high if active_high is None else active_high,
+        before_tx or default.delay_before_tx,
+        before_rx or default.delay_before_rx,
+    )
+
+
+def _check_silence(report: Report, mapping: MapNode, path: str, bus: ModbusRtuBus) -> None:
+    """A silence shorter than the spec's minimum lets devices run two frames together: worth a warning."""
+    node = value_of(report, mapping, "silence", path)
+    if bus.silence is None or node is None:
+        return
+    minimum = replace(bus, silence=None).frame_gap
+    if bus.silence < minimum:
+        text = node.text if isinstance(node, ScalarNode) else "it"
+        report.warn(
+            node,
+            join(path, "silence"),
+            f"silence {text} is shorter than the {minimum * 1000:.3g}ms Modbus RTU asks for at {bus.baudrate} baud",
+            "devices may take two frames for one; keep it unless every device on the line copes",
+        )
+
+
+def _backoff(report: Report, bus: MapNode, path: str) -> tuple[float | None, float | None] | None:
+    """(min, max) reconnect backoff as given (None: default); None when min > max."""
+    node = get_map(report, bus, "backoff", path)
+    if node is None:
+        return None, None
+    path = join(path, "backoff")
+    check_keys(report, node, path, BACKOFF_KEYS)
+    lo = get_duration(report, node, "min", path)
+    hi = get_duration(report, node, "max", path)
+    default = ModbusTcpBus("", "")
+    if (lo or default.backoff_min) > (hi or default.backoff_max):
+        lo_node, hi_node = value_of(report, node, "min", path), value_of(report, node, "max", path)
+        lo_text = lo_node.text if isinstance(lo_node, ScalarNode) else "100ms (the default)"
+        hi_text = hi_node.text if isinstance(hi_node, ScalarNode) else "10s (the default)"
+        report.error(hi_node or lo_node or node, path, f"backoff min {lo_text} is greater than max {hi_text}")
+        return None
+    return lo, hi

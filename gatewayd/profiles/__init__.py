@@ -1,0 +1,1 @@
+"""Device profiles shipped with gatewayd: data files `NAME.yaml` (docs/profiles.md), not code."""
