@@ -13,7 +13,7 @@ import pytest
 from tests import cpeer
 
 REPO = Path(__file__).resolve().parent.parent
-BENCHES = {"overhead", "breakdown", "publish", "rss"}
+BENCHES = {"overhead", "breakdown", "publish", "rss", "rtu"}
 
 
 @pytest.mark.timeout(60)

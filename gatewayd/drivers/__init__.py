@@ -25,6 +25,9 @@ ENTRY_POINT_GROUP = "gatewayd.drivers"
 
 BUILTIN: Mapping[str, tuple[str, str]] = {
     "modbus_tcp": ("gatewayd.drivers.modbus_tcp", "ModbusTcpDriver"),
+    "modbus_rtu": ("gatewayd.drivers.modbus_rtu", "ModbusRtuDriver"),
+    "modbus_rtu_over_tcp": ("gatewayd.drivers.modbus_rtu_tcp", "ModbusRtuOverTcpDriver"),
+    "modbus_udp": ("gatewayd.drivers.modbus_udp", "ModbusUdpDriver"),
 }
 
 DriverClass = Callable[[Any], "RegisterDriver"]

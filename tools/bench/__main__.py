@@ -25,6 +25,7 @@ BENCHMARKS = {
     "breakdown": "tools.bench.breakdown",
     "publish": "tools.bench.publish",
     "rss": "tools.bench.rss",
+    "rtu": "tools.bench.rtu",
 }
 
 
