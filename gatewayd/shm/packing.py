@@ -239,11 +239,15 @@ def _build_string(flat: tuple[Any, ...], i: int) -> Value:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
+def _short() -> Any:
+    raise ValueError("an array of another length: packed by the sparse path")
+
+
 def _generate(
     packer: struct.Struct, parts: Sequence[_Part]
 ) -> tuple[Callable[[Mapping[str, Value]], bytes], Callable[[bytes], dict[str, Value]]]:
     """Generate the hot-path pack (KeyError if a field is missing) and unpack functions of one layout."""
-    env: dict[str, Any] = {"_pack": packer.pack, "_unpack": packer.unpack, "_bs": _build_string}
+    env: dict[str, Any] = {"_pack": packer.pack, "_unpack": packer.unpack, "_bs": _build_string, "_short": _short}
     args: list[str] = []
     items: list[str] = []
     index = 0
@@ -255,6 +259,13 @@ def _generate(
         elif isinstance(p.ctype, Scalar):
             args.append(f"1 if v[{key}] else 0")
             items.append(f"{key}: f[{index}] != 0")
+        elif (isinstance(p.ctype, Array) and isinstance(p.ctype.element, Scalar)
+              and p.ctype.element.prim is not Prim.BOOL):
+            # Inlined: a sequence of exactly `count` numbers packs as is; any other length (or a bad item)
+            # makes struct raise and `Codec.pack` takes the sparse path, which pads or cuts per the rules.
+            env[f"_b{k}"] = p.build
+            args.append(f"*(_a if len(_a := v[{key}]) == {p.ctype.count} else _short())")
+            items.append(f"{key}: _b{k}(f, {index})")
         elif isinstance(p.ctype, String):
             env[f"_f{k}"] = p.flatten
             args.append(f"*_f{k}(v[{key}])")
