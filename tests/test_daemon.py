@@ -497,7 +497,7 @@ async def test_dead_unit_on_shared_bus_does_not_disturb_the_healthy_one(tmp_path
         async with Rig(tmp_path, SHARED, port=gw.port) as rig:
             await until(lambda: rig.segment("good", "g")["quality"] == "GOOD", what="healthy unit polling")
             assert (await _ctl(rig, "write", rig.name("gc"), "sp=1.5")).returncode == 0
-            await until(lambda: rig.segment("dead", "d")["quality"] == "COMM_LOST", 3.0, "dead unit COMM_LOST")
+            await until(lambda: rig.segment("dead", "d")["quality"] == "COMM_LOST", 8.0, "dead unit COMM_LOST")
             seq = rig.segment("good", "g")["seq"]
             await until(lambda: rig.segment("good", "g")["seq"] > seq + 20, 5.0, "healthy unit keeps polling")
             status = await rig.status()

@@ -36,6 +36,7 @@ def _wake(waker: asyncio.Future[None]) -> None:
 
 
 REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
+MISSES_FOR_COMM_LOST = 3  # consecutive unanswered (or corrupt) requests before a device counts as lost
 
 
 class DeviceTask:
@@ -58,6 +59,7 @@ class DeviceTask:
         self._backoff = Backoff(link.bus.backoff_min, link.bus.backoff_max)
         self._retry_at = 0.0
         self._timeout_error = ""
+        self._misses = 0  # consecutive timeouts / corrupt replies
         self._stop = asyncio.Event()
         self._waker: asyncio.Future[None] | None = None
         self._last_start = 0.0
@@ -225,10 +227,16 @@ class DeviceTask:
 
     async def _lost_contact(self, exc: TransportError) -> None:
         if isinstance(exc, DeviceTimeout):
-            # This unit did not answer: back it off on its own; the link itself may be fine for the others.
+            # This unit did not answer (or its answer was corrupt): back it off on its own; the link itself
+            # may be fine for the others. A single miss is not a loss of contact: the data ages (and turns
+            # STALE), but COMM_LOST, and the safe values on recovery, come after MISSES_FOR_COMM_LOST in a row.
             self.stats.timeouts += 1
+            self._misses += 1
             self._timeout_error = str(exc)
             self._retry_at = time.monotonic() + self._backoff.next_delay()
+            if self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
+                self.stats.last_error = str(exc)
+                return
         elif not isinstance(exc, LinkDown):
             await self.link.lost(str(exc))
         self._restore = True
@@ -238,6 +246,7 @@ class DeviceTask:
         if self.state is not Quality.GOOD and self.state is not Quality.NOT_YET:
             self._log.info("device recovered", was=self.state.name)
         self.state = Quality.GOOD
+        self._misses = 0
         self._backoff.reset()
 
     async def _failed(self, quality: Quality, exc: GatewayError) -> None:
