@@ -21,6 +21,11 @@ buses:
   # the daemon reconnects with exponential backoff and jitter between backoff.min and backoff.max.
   plc: {kind: modbus_tcp, host: 127.0.0.1, port: 1502, timeout: 500ms, backoff: {min: 100ms, max: 5s}}
   arm: {kind: modbus_tcp, host: 127.0.0.1, port: 1503, timeout: 500ms, backoff: {min: 100ms, max: 5s}}
+  # An RS-485 line (Modbus RTU) with two I/O modules on it. On the robot `device` is the UART, e.g. /dev/ttyS4;
+  # the demo's simulator puts a pseudo-terminal behind this path. Devices on one line take turns, earliest
+  # deadline first; `gatewayctl status` shows the line's utilisation, and `validate` warns when the polls below
+  # could not fit at this baud rate.
+  rs485: {kind: modbus_rtu, device: /tmp/gatewayd-demo/rs485, baudrate: 115200, parity: N, stopbits: 1, timeout: 200ms}
 
 devices:
   # -- The conveyor PLC: part sensors, belt drive, motor temperature, the packing handshake. -------------
@@ -90,3 +95,12 @@ devices:
           alarm_reset:    {type: BOOL, to: {holding: 104, encoding: uint16}, once: true, safe: false}
           hold:           {type: BOOL, to: {holding: 105, encoding: uint16}, safe: true}
           target:         {type: "ARRAY[0..5] OF REAL", to: {holding: 110, encoding: float32}, unit: rad, min: -3.14, max: 3.14, on_range: refuse}
+
+  # -- Two modules on the RS-485 line, each from a shipped device profile (gatewayctl profiles; docs/profiles.md).
+  # The profile brings the segments (io1_io_state/io1_io_cmd, zones_zone_state/zones_zone_request via `prefix`),
+  # the module's communication watchdog (written at startup and after every loss of contact, so the outputs drop
+  # if gatewayd dies), safe values and a deadman. `gatewayctl validate --expand` shows the expanded map.
+  io1:   {bus: rs485, unit_id: 3, profile: modbus_io_8di8do, poll: 50ms, prefix: io1_}
+  # Requests a laser-scanner field set. NOT a safety function: the scanner and the safety controller enforce
+  # safety; this only asks for a field, and falls back to the largest when ROS goes quiet.
+  zones: {bus: rs485, unit_id: 4, profile: safety_zone_selector, prefix: zones_}

@@ -9,7 +9,7 @@ MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
-sim_pid=""; gw_pid=""; hold_pid=""
+sim_pid=""; gw_pid=""; hold_pid=""; rtu=/tmp/gatewayd-demo/rs485
 
 cleanup() {
   trap - EXIT INT TERM
@@ -17,13 +17,16 @@ cleanup() {
   [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
   [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
   "$BIN/gatewayctl" --config "$MAP" clean >/dev/null
+  rmdir "$(dirname "$rtu")" 2>/dev/null
   echo "demo stopped; logs were in $run (removed)"
   rm -rf "$run"
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-"$BIN/python" -m tools.sim --config "$MAP" >"$run/sim.log" 2>&1 &
+rtu=/tmp/gatewayd-demo/rs485   # the RS-485 line's device in etc/gatewayd.yaml: a pty the simulator opens
+mkdir -p "$(dirname "$rtu")"
+"$BIN/python" -m tools.sim --config "$MAP" --rtu "$rtu" >"$run/sim.log" 2>&1 &
 sim_pid=$!
 "$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log"; exit 1; }
 

@@ -1,13 +1,16 @@
-"""Wait until every Modbus TCP bus of a map accepts connections (the demo's start-up gate)."""
+"""Wait until every bus of a map is there: TCP buses accept connections, serial lines' devices exist (the demo's
+start-up gate)."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import sys
 import time
 
 from gatewayd.config import load
+from gatewayd.model import Bus, ModbusRtuBus, ModbusUdpBus
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,16 +21,24 @@ def main(argv: list[str] | None = None) -> int:
     config = load(args.map)
     deadline = time.monotonic() + args.timeout
     for bus in config.buses:
-        while True:
-            try:
-                with socket.create_connection((bus.host, bus.port), timeout=0.5):
-                    break
-            except OSError:
-                if time.monotonic() > deadline:
-                    print(f"wait_port: {bus.name} at {bus.host}:{bus.port} not up", file=sys.stderr)
-                    return 1
-                time.sleep(0.1)
+        while not _up(bus):
+            if time.monotonic() > deadline:
+                print(f"wait_port: bus {bus.name} not up", file=sys.stderr)
+                return 1
+            time.sleep(0.1)
     return 0
+
+
+def _up(bus: Bus) -> bool:
+    if isinstance(bus, ModbusRtuBus):
+        return os.path.exists(bus.device)
+    if isinstance(bus, ModbusUdpBus):
+        return True  # nothing to connect to: a datagram server cannot be probed without a request
+    try:
+        with socket.create_connection((bus.host, bus.port), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 if __name__ == "__main__":

@@ -45,21 +45,32 @@ FULL = Plan(reps=3, warmup_polls=50, samples=10)
 QUICK = Plan(reps=1, warmup_polls=5, samples=2)
 
 
-def demo_copy(ports: dict[str, int], sfx: str) -> str:
-    """The demo map as YAML text, with each device's bus on its simulator's port and `_<sfx>` on segment names."""
+def demo_copy(ports: dict[str, int], rtu: str, sfx: str) -> str:
+    """The demo map as YAML text: TCP buses on the simulators' ports, the RS-485 line on the simulator's pty,
+    and segment names made unique (`_<sfx>` on explicit segments, `<sfx>_` added to a profile's prefix)."""
     data: Any = yaml.safe_load(DEMO_MAP.read_text())
-    for device_name, device in data["devices"].items():
-        data["buses"][device["bus"]]["port"] = ports[device_name]
-        device["segments"] = {f"{name}_{sfx}": seg for name, seg in device["segments"].items()}
+    for name, bus in data["buses"].items():
+        if bus["kind"] == "modbus_rtu":
+            bus["device"] = rtu
+        elif name == "plc":
+            bus["port"] = ports["conveyor"]
+        elif name == "arm":
+            bus["port"] = ports["hc10"]
+    for device in data["devices"].values():
+        if "segments" in device:
+            device["segments"] = {f"{name}_{sfx}": seg for name, seg in device["segments"].items()}
+        else:
+            device["prefix"] = f"{device.get('prefix', '')}{sfx}_"
     return yaml.safe_dump(data, sort_keys=False)
 
 
 async def start_sims(proc: asyncio.subprocess.Process) -> dict[str, int]:
-    """Read `NAME HOST:PORT` lines up to `ready` from `python -m tools.sim`."""
+    """Read `NAME HOST:PORT` lines (and `rtu LINK`) up to `ready` from `python -m tools.sim`."""
     ports: dict[str, int] = {}
     while (line := await read_line(proc, 30.0, "the simulators' addresses")) != "ready":
         name, address = line.split()
-        ports[name] = int(address.rsplit(":", 1)[1])
+        if name != "rtu":
+            ports[name] = int(address.rsplit(":", 1)[1])
     return ports
 
 
@@ -79,7 +90,7 @@ async def measure_daemon(tmp: Path, ports: dict[str, int], plan: Plan) -> tuple[
     """(VmRSS kB, Pss kB, VmHWM kB) of gatewayd on a demo copy after warm-up."""
     sfx = suffix()
     map_path = tmp / f"{sfx}.yaml"
-    map_path.write_text(demo_copy(ports, sfx))
+    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx))
     config = load(map_path)
     socket = str(tmp / f"{sfx}.sock")
     log = open(tmp / f"{sfx}.log", "wb")  # noqa: SIM115 - closed below, after the child is gone
@@ -129,7 +140,8 @@ async def run(quick: bool) -> list[Figure]:
     base: list[float] = []
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-rss-") as tmpdir:
         tmp = Path(tmpdir)
-        async with child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0") as sims:
+        rtu = str(tmp / "rs485")
+        async with child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", rtu) as sims:
             ports = await start_sims(sims)
             for _ in range(plan.reps):
                 r, p, h = await measure_daemon(tmp, ports, plan)
