@@ -406,3 +406,32 @@ async def test_hc10_sim_takes_a_changed_id_only() -> None:
             assert (sim.model.accepted_id, sim.model.done_id) == (8, 8)
         finally:
             await driver.close()
+
+
+async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path: Path, line: Line) -> None:
+    """Unit 4 goes mute: only it is backed off (COMM_LOST after its misses), unit 3 keeps its poll rate, and
+    `status` shows the line's utilisation, transactions/s and the timeouts per unit; CRC errors are counted."""
+    async with line_rig(tmp_path, line) as rig:
+        await until(lambda: good(rig, "io1", "io_state") and good(rig, "zones", "zone_state"), what="both polling")
+        line.sim.mute_units = {4}
+        await until(lambda: seg(rig, "zones", "zone_state")["quality"] == "COMM_LOST", 10.0, "unit 4 lost")
+        seq = seg(rig, "io1", "io_state")["seq"]
+        # io1 polls every 50 ms: 20 samples in well under 2 s means the mute unit costs it next to nothing.
+        await until(lambda: seg(rig, "io1", "io_state")["seq"] >= seq + 20, 2.5, "unit 3 at its rate")
+        assert seg(rig, "io1", "io_state")["quality"] == "GOOD"
+        line.sim.corrupt_next(1)
+        status = await rig.status()
+        bus = status["buses"]["rs485"]
+        traffic = bus["traffic"]
+        assert traffic["timeouts"].get("4", 0) >= 3 and "3" not in traffic["timeouts"]
+        assert 0 < traffic["utilisation"] < 1 and traffic["transactions_per_s"] > 10
+        assert bus["turns"] > 0  # the devices took EDF turns on the line
+        assert status["devices"]["io1"]["state"] == "GOOD"
+
+        async def corrupt_counted() -> bool:
+            t = (await rig.status())["buses"]["rs485"]["traffic"]
+            return bool(t["crc_errors"] >= 1)
+
+        await until(corrupt_counted, 3.0, "the corrupted reply counted")
+        line.sim.mute_units = set()
+        await until(lambda: good(rig, "zones", "zone_state"), 10.0, "unit 4 back")
