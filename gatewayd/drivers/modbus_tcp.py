@@ -247,6 +247,10 @@ class ModbusTcpDriver:
         if not up:
             client.close()
             raise TransportError(f"{self._where}: connection refused or host unreachable")
+        # Our own deadline bounds every request (see _request); pymodbus's per-response wait_for would only
+        # add a second timer to the loop's heap per request, so its response timeout is switched off once
+        # connected (wait_for(timeout=None) sets no timer). A new connection gets a new client.
+        client.ctx.comm_params.timeout_connect = None  # type: ignore[assignment]  # None: wait_for without a timer
         self._client, self._lost, self._redial = client, lost, False
 
     def _drop(self) -> None:
