@@ -480,3 +480,25 @@ def test_prepared_decoder_matches_decode_for_every_field_of_the_demo_map() -> No
         image = {(t, a): rng.randrange(0, 2 if t.is_bits else 65536) for t in Table for a in range(0, 200)}
         for f in fields:
             assert repr(decoder(f)(image)) == repr(decode(f, image))  # repr: NaN reads equal to NaN
+
+
+@given(st.data())
+def test_prepared_decoder_matches_decode_for_every_encoding_and_order(data: st.DataObject) -> None:
+    """The fast integer/bit paths of `decoder` agree with `decode` for every encoding, byte and word order."""
+    from gatewayd.codecs.modbus import decoder
+
+    enc = data.draw(st.sampled_from([Encoding.INT16, Encoding.UINT16, Encoding.INT32, Encoding.UINT32,
+                                     Encoding.INT64, Encoding.UINT64, Encoding.FLOAT32, Encoding.FLOAT64]))
+    prim = data.draw(st.sampled_from([Prim.LINT, Prim.ULINT, Prim.DINT, Prim.UDINT, Prim.INT, Prim.UINT,
+                                      Prim.REAL, Prim.LREAL, Prim.BOOL]))
+    scale = data.draw(st.sampled_from([1.0, 0.1, 2.0, -0.5]))
+    offset = data.draw(st.sampled_from([0.0, -40.0, 3.0]))
+    reg = Register(Table.HOLDING, 3, enc, byte_order=data.draw(st.sampled_from(list(Order))),
+                   word_order=data.draw(st.sampled_from(list(Order))))
+    field = Field("x", Scalar(prim), source=reg, scale=scale, offset=offset)
+    words = data.draw(st.lists(st.integers(0, 0xFFFF), min_size=4, max_size=4))
+    image = {(Table.HOLDING, 3 + i): w for i, w in enumerate(words)}
+    assert repr(decoder(field)(image)) == repr(decode(field, image))  # repr: NaN equals NaN
+    coil = Field("c", Scalar(Prim.BOOL), source=Register(Table.COIL, 0, Encoding.BIT))
+    bit = data.draw(st.integers(0, 1))
+    assert decoder(coil)({(Table.COIL, 0): bit}) == decode(coil, {(Table.COIL, 0): bit})

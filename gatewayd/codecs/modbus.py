@@ -15,6 +15,7 @@ walk and share its helpers; apart, each half would import the other's internals.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
@@ -27,6 +28,7 @@ from gatewayd.model import (
     Field,
     Member,
     OnRange,
+    Order,
     Prim,
     Register,
     Result,
@@ -225,11 +227,55 @@ def decoder(field: Field) -> Callable[[RegisterImage], Value]:
         return lambda image: decode(field, image)
     keys = tuple((reg.table, reg.address + i) for i in range(type_span(ctype, reg)))
     prim, scale, offset = ctype.prim, field.scale, field.offset
+    fast = _numeric_fast_path(reg, prim, scale, offset, keys)
+    if fast is not None:
+        return fast
 
     def scalar(image: RegisterImage) -> Value:
         return to_prim(prim, unpack_raw(reg, [image[k] for k in keys]), scale, offset)
 
     return scalar
+
+
+def _numeric_fast_path(
+    reg: Register, prim: Prim, scale: float, offset: float, keys: tuple[tuple[Table, int], ...]
+) -> Callable[[RegisterImage], Value] | None:
+    """Numeric scalars without the per-poll type walk: a coil/discrete BOOL directly; a numeric encoding
+    assembled with one struct call, then unscaled integer-into-integer taken as is (the map's checks guarantee
+    the encoding's range fits the type; saturation stays as a guard), everything else through to_prim."""
+    if reg.encoding is Encoding.BIT and reg.table.is_bits and prim is Prim.BOOL:
+        (key,) = keys
+
+        def bit(image: RegisterImage) -> Value:
+            return image[key] != 0
+
+        return bit
+    if reg.encoding not in _NUM_FORMATS:
+        return None
+    words_fmt = struct.Struct((">" if reg.byte_order is Order.BIG else "<") + "H" * len(keys))
+    value_fmt = struct.Struct(">" + _NUM_FORMATS[reg.encoding])
+    ordered = keys if reg.word_order is Order.BIG else tuple(reversed(keys))
+    pack_words, unpack_value = words_fmt.pack, value_fmt.unpack
+    if not reg.encoding.is_float and not prim.is_float and prim is not Prim.BOOL and scale == 1 and offset == 0:
+        low, high = prim.int_range
+
+        def integer(image: RegisterImage) -> Value:
+            v: int = unpack_value(pack_words(*[image[k] for k in ordered]))[0]
+            return v if low <= v <= high else min(max(v, low), high)
+
+        return integer
+
+    def number(image: RegisterImage) -> Value:
+        return to_prim(prim, unpack_value(pack_words(*[image[k] for k in ordered]))[0], scale, offset)
+
+    return number
+
+
+# struct format of each numeric encoding, big-endian over the assembled bytes.
+_NUM_FORMATS: dict[Encoding, str] = {
+    Encoding.INT16: "h", Encoding.UINT16: "H", Encoding.INT32: "i", Encoding.UINT32: "I",
+    Encoding.INT64: "q", Encoding.UINT64: "Q", Encoding.FLOAT32: "f", Encoding.FLOAT64: "d",
+}
 
 
 def _decode(ctype: CType, reg: Register, scale: float, offset: float, image: RegisterImage) -> Value:
