@@ -60,6 +60,7 @@ class DeviceTask:
         self._retry_at = 0.0
         self._timeout_error = ""
         self._misses = 0  # consecutive timeouts / corrupt replies
+        self._looked = False  # whether this cycle already looked at the command segments
         self._stop = asyncio.Event()
         self._waker: asyncio.Future[None] | None = None
         self._last_start = 0.0
@@ -193,21 +194,16 @@ class DeviceTask:
             self.stats.period_ms = interval if self.stats.polls < 2 else 0.9 * self.stats.period_ms + 0.1 * interval
         self._last_start = start
         await self._maintain()
-        online = False
+        self._looked = False
         try:
             if start < self._retry_at:
                 raise LinkDown(f"{self._timeout_error}; retrying in {self._retry_at - start:.2f}s")
-            async with self.link.turn(deadline if deadline is not None else start + self.device.poll):
-                await self.link.ensure()
-                if self._restore:
-                    await self._restore_outputs()
-                poll_error: DeviceError | None = None
-                try:
-                    await self._poll()
-                except DeviceError as exc:  # commands still go out when only a read was refused
-                    poll_error = exc
-                online = True
-                await self._commands(online=True)
+            arbiter = self.link.arbiter
+            if arbiter is None:
+                poll_error = await self._exchange()
+            else:  # a shared serial line: wait for this device's turn (earliest deadline first)
+                async with arbiter.turn(deadline if deadline is not None else start + self.device.poll):
+                    poll_error = await self._exchange()
             if poll_error is not None:
                 raise poll_error
         except DeviceError as exc:
@@ -215,7 +211,7 @@ class DeviceTask:
             await self._failed(Quality.DEVICE_ERROR, exc)
         except TransportError as exc:
             await self._lost_contact(exc)
-            if not online:
+            if not self._looked:  # the command segments still get their look: the deadman keeps time
                 await self._commands(online=False)
         else:
             self._ok()
@@ -224,6 +220,21 @@ class DeviceTask:
             await self._touch()
         self.last_beat = time.monotonic()
         self.stats.latency_ms = (self.last_beat - start) * 1000
+
+    async def _exchange(self) -> DeviceError | None:
+        """The bus part of a cycle: link, restore, poll, commands; a refused read is returned, not raised,
+        so that the commands still go out."""
+        await self.link.ensure()
+        if self._restore:
+            await self._restore_outputs()
+        poll_error: DeviceError | None = None
+        try:
+            await self._poll()
+        except DeviceError as exc:
+            poll_error = exc
+        self._looked = True
+        await self._commands(online=True)
+        return poll_error
 
     async def _lost_contact(self, exc: TransportError) -> None:
         if isinstance(exc, DeviceTimeout):
