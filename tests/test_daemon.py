@@ -138,7 +138,8 @@ async def test_values_reach_unmodified_robin_reader_and_daemon_reattaches(tmp_pa
 
 @pytest.mark.timeout(60)
 async def test_robin_writer_commands_reach_device_clamped_and_refused(tmp_path, servers) -> None:
-    """An unmodified ROBIN writer (no sequence) commands by changing content; clamp and refuse apply."""
+    """An unmodified ROBIN writer (no sequence) commands by changing content; clamp applies per field, a refusal
+    refuses the whole command."""
     plc, _ = servers
     async with _rig(tmp_path, servers) as rig:
         peer = await _peer(rig, tmp_path, "cmd")
@@ -146,10 +147,15 @@ async def test_robin_writer_commands_reach_device_clamped_and_refused(tmp_path, 
         cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.5, "mode": 2}, keep=True)
         await until(lambda: at(plc, SETPOINT, 1.5), what="setpoint 1.5 at the PLC")
         assert await plc.get(MODE) == 2
-        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 9.0, "mode": 7}, keep=True)
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 9.0, "mode": 2}, keep=True)
         await until(lambda: at(plc, SETPOINT, 2.5), what="setpoint clamped to 2.5")
+        await until(lambda: rig.segment("conveyor", "cmd")["result"] == "CLAMPED", what="CLAMPED reported")
+        # One refused field refuses the whole command: neither the mode nor the pulse beside it goes out.
+        cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.0, "mode": 7, "pulse": 1}, keep=True)
         await until(lambda: rig.segment("conveyor", "cmd")["result"] == "REFUSED", what="REFUSED reported")
         assert await plc.get(MODE) == 2  # the refused mode never reached the device
+        assert await plc.get(SETPOINT) == 2.5  # nor the setpoint written with it
+        assert await plc.get(PULSE) is False  # nor the pulse: a command block never goes out with a hole
         status = await rig.status()
         assert status["devices"]["conveyor"]["segments"][rig.name("cmd")]["deadman"] == "unarmed"
 

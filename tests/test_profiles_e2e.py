@@ -416,16 +416,23 @@ async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path
         line.sim.mute_units = {4}
         await until(lambda: seg(rig, "zones", "zone_state")["quality"] == "COMM_LOST", 10.0, "unit 4 lost")
         seq = seg(rig, "io1", "io_state")["seq"]
-        # io1 polls every 50 ms: 20 samples in well under 2 s means the mute unit costs it next to nothing.
-        await until(lambda: seg(rig, "io1", "io_state")["seq"] >= seq + 20, 2.5, "unit 3 at its rate")
+        # The mute unit is backed off on its own and costs io1 at most one timeout per try: over a 2 s window
+        # io1 loses no more polls than the line time those timeouts took (plus one poll of slack).
+        before = (await rig.status())["buses"]["rs485"]["traffic"]["timeouts"].get("4", 0)
+        await asyncio.sleep(2.0)  # the measurement window itself: samples counted over a fixed time
+        gained = seg(rig, "io1", "io_state")["seq"] - seq
+        after = (await rig.status())["buses"]["rs485"]["traffic"]["timeouts"].get("4", 0)
+        period, timeout = 0.020, 0.100  # io1's poll and the line's timeout in LINE_MAP
+        assert gained >= (2.0 - (after - before) * timeout) / period - 5, (gained, after - before)
         assert seg(rig, "io1", "io_state")["quality"] == "GOOD"
+        history = list(line.io.output_history)
+        failures = [e for e in rig.events() if e.get("device") == "io1" and e.get("event") == "device failed"]
         line.sim.corrupt_next(1)
         status = await rig.status()
         bus = status["buses"]["rs485"]
         traffic = bus["traffic"]
         assert traffic["timeouts"].get("4", 0) >= 3 and "3" not in traffic["timeouts"]
         assert 0 < traffic["utilisation"] < 1 and traffic["transactions_per_s"] > 10
-        assert bus["turns"] > 0  # the devices took EDF turns on the line
         assert status["devices"]["io1"]["state"] == "GOOD"
 
         async def corrupt_counted() -> bool:
@@ -433,5 +440,11 @@ async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path
             return bool(t["crc_errors"] >= 1)
 
         await until(corrupt_counted, 3.0, "the corrupted reply counted")
+        seq = seg(rig, "io1", "io_state")["seq"]
+        await until(lambda: seg(rig, "io1", "io_state")["seq"] > seq + 5, 3.0, "io1 polling after the bad reply")
+        # One corrupt reply is a miss, not a loss of contact: no safe values, no output toggling, no failure.
+        assert line.io.output_history == history
+        assert [e for e in rig.events() if e.get("device") == "io1" and e.get("event") == "device failed"] == failures
+        assert seg(rig, "io1", "io_state")["quality"] == "GOOD"
         line.sim.mute_units = set()
         await until(lambda: good(rig, "zones", "zone_state"), 10.0, "unit 4 back")

@@ -14,15 +14,15 @@ import asyncio
 import math
 import struct
 import time
-from collections.abc import Awaitable, Mapping
+from collections.abc import Awaitable, Mapping, Sequence
 from typing import Any
 
 import structlog
 
-from gatewayd.codecs.modbus import encode, plan_reads, plan_writes
+from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest, encode, plan_reads, plan_writes
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
-from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Value
+from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Table, Value
 from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.segment import Segment as ShmSegment
@@ -61,6 +61,7 @@ class DeviceTask:
         self._timeout_error = ""
         self._misses = 0  # consecutive timeouts / corrupt replies
         self._looked = False  # whether this cycle already looked at the command segments
+        self._deadline = 0.0  # when this device's next poll is due (orders turns on a shared line)
         self._stop = asyncio.Event()
         self._waker: asyncio.Future[None] | None = None
         self._last_start = 0.0
@@ -195,15 +196,18 @@ class DeviceTask:
         self._last_start = start
         await self._maintain()
         self._looked = False
+        self._deadline = deadline if deadline is not None else start + self.device.poll
+        if start < self._retry_at and self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
+            # Backed off after a single miss: skip this slot; the data ages (and turns STALE if it lasts), the
+            # commands wait for the next look. Not an error, not a loss of contact.
+            self.stats.polls += 1
+            await self._touch()
+            self.last_beat = time.monotonic()
+            return
         try:
             if start < self._retry_at:
                 raise LinkDown(f"{self._timeout_error}; retrying in {self._retry_at - start:.2f}s")
-            arbiter = self.link.arbiter
-            if arbiter is None:
-                poll_error = await self._exchange()
-            else:  # a shared serial line: wait for this device's turn (earliest deadline first)
-                async with arbiter.turn(deadline if deadline is not None else start + self.device.poll):
-                    poll_error = await self._exchange()
+            poll_error = await self._exchange()
             if poll_error is not None:
                 raise poll_error
         except DeviceError as exc:
@@ -236,6 +240,27 @@ class DeviceTask:
         await self._commands(online=True)
         return poll_error
 
+    async def _read(self, plan: Sequence[ReadRequest]) -> RegisterImage:
+        """The read plan; on a shared serial line one earliest-deadline-first turn per transaction, so a slow
+        device's long reads never hold the line for a whole cycle while a fast device waits."""
+        driver, unit, arbiter = self.link.driver, self.device.unit_id, self.link.arbiter
+        if arbiter is None:
+            return await driver.read(unit, plan, timeout=self._timeout)
+        image: dict[tuple[Table, int], int] = {}
+        for request in plan:
+            async with arbiter.turn(self._deadline):
+                image.update(await driver.read(unit, (request,), timeout=self._timeout))
+        return image
+
+    async def _send(self, batch: Sequence[WriteRequest]) -> None:
+        driver, unit, arbiter = self.link.driver, self.device.unit_id, self.link.arbiter
+        if arbiter is None:
+            await driver.write(unit, batch, timeout=self._timeout)
+            return
+        for request in batch:
+            async with arbiter.turn(self._deadline):
+                await driver.write(unit, (request,), timeout=self._timeout)
+
     async def _lost_contact(self, exc: TransportError) -> None:
         if isinstance(exc, DeviceTimeout):
             # This unit did not answer (or its answer was corrupt): back it off on its own; the link itself
@@ -261,7 +286,8 @@ class DeviceTask:
         self._backoff.reset()
 
     async def _failed(self, quality: Quality, exc: GatewayError) -> None:
-        self.stats.errors += 1
+        if not isinstance(exc, LinkDown):  # a cycle skipped while backing off is not a new error
+            self.stats.errors += 1
         self.stats.last_error = str(exc)
         if self.state is not quality:
             self._log.error("device failed", quality=quality.name, error=str(exc))
@@ -315,7 +341,7 @@ class DeviceTask:
     async def _poll(self) -> None:
         if not self._plan:
             return
-        image = await self.link.driver.read(self.device.unit_id, self._plan, timeout=self._timeout)
+        image = await self._read(self._plan)
         stamp = time.time_ns()
         now = time.monotonic()
         for slot in self._slots:
@@ -376,7 +402,7 @@ class DeviceTask:
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
                 try:
-                    slot.result = await self._write(slot, decision.writes)
+                    slot.result = await self._write(slot, decision.writes, atomic=True)
                 except TransportError:
                     await self._guard(slot, slot.shm.report(decision.seq, Result.DEVICE_ERROR, Quality.COMM_LOST))
                     raise
@@ -385,27 +411,39 @@ class DeviceTask:
             quality = Quality.GOOD if online else Quality.COMM_LOST
             await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
 
-    async def _write(self, slot: Slot, values: Mapping[str, Value]) -> Result:
-        """Encode, range-check and write these fields in as few requests as possible; the worst outcome."""
+    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
+        """Encode, range-check and write these fields in as few requests as possible; the worst outcome.
+
+        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is written.
+        A command block such as the HC10's (target, action, then the id that starts it) must never go out
+        with a field missing: the device would act on what its registers held before."""
         assert slot.tracker is not None
         words: dict[Any, int] = {}
         worst = Result.APPLIED
+        refused: list[str] = []
         for name, value in values.items():
             enc = encode(slot.segment.field(name), value)
             if enc.result is Result.REFUSED:
-                self.stats.refused += 1
-                slot.tracker.forget(name)
+                refused.append(name)
                 self._log.warning("command refused", segment=slot.segment.name, field=name, reason=enc.reason)
             else:
                 if enc.result is Result.CLAMPED:
                     self.stats.clamped += 1
                 words.update(enc.words)
             worst = max(worst, enc.result)
+        if refused:
+            self.stats.refused += 1
+            for name in values if atomic else refused:
+                slot.tracker.forget(name)  # never replayed after a reconnect either
+            if atomic:
+                self._log.warning("command refused whole: nothing written", segment=slot.segment.name,
+                                  refused=refused, held_back=sorted(set(values) - set(refused)))
+                return Result.REFUSED
         if not words:
             return worst
         batch = plan_writes(words, write_fc=self.device.write_fc)
         try:
-            await self.link.driver.write(self.device.unit_id, batch, timeout=self._timeout)
+            await self._send(batch)
         except DeviceError as exc:
             self.stats.device_errors += 1
             self._log.error("command failed", segment=slot.segment.name, error=str(exc))
