@@ -23,7 +23,7 @@ from gatewayd.config.busload import (
 )
 from gatewayd.config.durations import parse_duration
 from gatewayd.config.parse import parse_map
-from gatewayd.errors import Problem
+from gatewayd.errors import ConfigError, Problem
 from gatewayd.model import (
     Config,
     Encoding,
@@ -113,7 +113,7 @@ def test_every_key_of_the_new_bus_kinds_reaches_the_model(monkeypatch: pytest.Mo
         baudrate=9600,
         parity=Parity.ODD,
         stopbits=2,
-        bytesize=7,
+        bytesize=8,
         timeout=0.3,
         silence=0.005,
         turnaround=0.25,
@@ -341,3 +341,22 @@ def test_every_new_bus_key_is_documented() -> None:
     missing = sorted(k for k in keys if not re.search(rf"`[^`]*\b{k}\b[^`]*`", docs))
     assert missing == []
     assert "busload" in docs and "turnaround" in docs
+
+
+def test_rtu_bytesize_7_and_sub_millisecond_ioctl_delays_are_errors() -> None:
+    """7 data bits (Modbus ASCII) and ioctl delays the kernel would round to 0 ms are refused, located."""
+    text = (
+        "buses:\n"
+        "  l: {kind: modbus_rtu, device: /dev/ttyS4, bytesize: 7, rs485: {mode: ioctl, delay_before_tx: 200us}}\n"
+        "devices:\n"
+        "  d: {bus: l, unit_id: 2, segments: {s: {direction: to_ros, fields: {v: {type: UINT, from: {holding: 0}}}}}}\n"
+    )
+    with pytest.raises(ConfigError) as info:
+        loads(text, "m.yaml")
+    messages = [str(p) for p in info.value.problems]
+    assert messages == [
+        "m.yaml:2:55: buses.l.bytesize: Modbus RTU frames are 8-bit binary: bytesize must be 8 "
+        "(7 data bits is Modbus ASCII, which gatewayd does not speak)",
+        "m.yaml:2:96: buses.l.rs485.delay_before_tx: delay_before_tx 200us: the kernel's RS-485 ioctl takes whole "
+        "milliseconds (round it to ms, or use mode rts for sub-millisecond delays)",
+    ]

@@ -136,6 +136,12 @@ def _rtu(report: Report, name: str, mapping: MapNode, path: str) -> Bus | None:
     parity_ok, parity = _parity(report, mapping, path)
     stopbits = get_int(report, mapping, "stopbits", path, 1, 2)
     bytesize = get_int(report, mapping, "bytesize", path, 7, 8)
+    if bytesize == 7:
+        entry = mapping.entry("bytesize")
+        if entry is not None:
+            report.error(entry.value, join(path, "bytesize"), "Modbus RTU frames are 8-bit binary: bytesize must be 8",
+                         "7 data bits is Modbus ASCII, which gatewayd does not speak")
+        bytesize = None
     timeout = get_duration(report, mapping, "timeout", path)
     silence = get_duration(report, mapping, "silence", path)
     turnaround = get_duration(report, mapping, "turnaround", path)
@@ -202,6 +208,13 @@ def _rs485(report: Report, mapping: MapNode, path: str) -> Rs485 | None:
             if entry is not None:
                 report.warn(entry.key, join(path, key), f"{key} has no effect in rs485 mode auto",
                             "it applies to mode ioctl or rts")  # fmt: skip
+    if mode is Rs485Mode.IOCTL:
+        for key, delay in (("delay_before_tx", before_tx), ("delay_before_rx", before_rx)):
+            entry = node.entry(key)
+            if entry is not None and delay is not None and abs(delay * 1000 - round(delay * 1000)) > 1e-9:
+                report.error(entry.value, join(path, key),
+                             f"{key} {delay * 1e6:g}us: the kernel's RS-485 ioctl takes whole milliseconds",
+                             "round it to ms, or use mode rts for sub-millisecond delays")
     if value_of(report, node, "mode", path) is not None and mode is None:
         return None
     default = Rs485()

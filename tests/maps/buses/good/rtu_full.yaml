@@ -6,7 +6,7 @@ buses:
     baudrate: 9600
     parity: O
     stopbits: 2
-    bytesize: 7
+    bytesize: 8
     timeout: 300ms
     silence: 5ms
     turnaround: 250ms
