@@ -6,7 +6,7 @@ import asyncio
 import random
 import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -17,6 +17,7 @@ from gatewayd.drivers.backoff import Backoff
 from gatewayd.drivers.modbus_tcp import ModbusTcpDriver
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
 from gatewayd.model import Encoding, Field, ModbusTcpBus, Prim, Register, Scalar, String, Table
+from tests.drivers_common import read_words, until
 from tools.sim.server import SimServer
 
 pytestmark = pytest.mark.timeout(20)
@@ -43,17 +44,6 @@ async def driver(sim: SimServer) -> AsyncIterator[ModbusTcpDriver]:
     await d.close()
 
 
-async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
-    """Wait for a condition by polling the event loop, with a deadline."""
-    deadline = time.monotonic() + within
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        await asyncio.sleep(0.005)
-
-
-async def read_words(driver: ModbusTcpDriver, table: Table, address: int, count: int, unit: int = 1) -> list[int]:
-    image = await driver.read(unit, [ReadRequest(table, address, count)])
-    return [image[(table, address + i)] for i in range(count)]
 
 
 # -- reads and writes ------------------------------------------------------------------------------------------

@@ -5,16 +5,18 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 
 from gatewayd import drivers
-from gatewayd.codecs.modbus import ReadRequest, WriteRequest, decode, plan_reads
+from gatewayd.codecs.modbus import WriteRequest, decode, plan_reads
 from gatewayd.drivers.modbus_rtu import ModbusRtuDriver
 from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Encoding, Field, ModbusRtuBus, Parity, Prim, Register, Rs485, Scalar, String, Table
+from tests.drivers_common import read_words as words
+from tests.drivers_common import until
 from tools.sim.rtu import RtuSlave
 from tools.sim.rtu_pymodbus import PymodbusRtuServer
 
@@ -50,17 +52,6 @@ async def driver(bus: ModbusRtuBus, sim: RtuSlave) -> AsyncIterator[ModbusRtuDri
     await d.close()
 
 
-async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
-    """Wait for a condition by polling the event loop, with a deadline."""
-    deadline = time.monotonic() + within
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        await asyncio.sleep(0.002)
-
-
-async def words(driver: ModbusRtuDriver, table: Table, address: int, count: int, unit: int = 1) -> list[int]:
-    image = await driver.read(unit, [ReadRequest(table, address, count)])
-    return [image[(table, address + i)] for i in range(count)]
 
 
 FIELDS = [

@@ -3,19 +3,20 @@ transports, then what each does on its own (late replies, a server going away, b
 
 from __future__ import annotations
 
-import asyncio
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
 
 from gatewayd import drivers
-from gatewayd.codecs.modbus import ReadRequest, WriteRequest, decode, plan_reads
+from gatewayd.codecs.modbus import WriteRequest, decode, plan_reads
 from gatewayd.drivers.modbus_rtu_tcp import ModbusRtuOverTcpDriver
 from gatewayd.drivers.modbus_udp import ModbusUdpDriver
 from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Encoding, Field, ModbusRtuOverTcpBus, ModbusUdpBus, Prim, Register, Scalar, String, Table
+from tests.drivers_common import read_words as words
+from tests.drivers_common import until
 from tools.sim.rtu_pymodbus import RtuOverTcpServer, UdpServer
 from tools.sim.server import SimServer
 
@@ -63,17 +64,6 @@ async def udp() -> AsyncIterator[UdpServer]:
         yield server
 
 
-async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
-    """Wait for a condition by polling the event loop, with a deadline."""
-    deadline = time.monotonic() + within
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        await asyncio.sleep(0.005)
-
-
-async def words(driver: Driver, table: Table, address: int, count: int, unit: int = 1) -> list[int]:
-    image = await driver.read(unit, [ReadRequest(table, address, count)])
-    return [image[(table, address + i)] for i in range(count)]
 
 
 # -- the same over both transports --------------------------------------------------------------------------
