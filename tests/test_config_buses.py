@@ -360,3 +360,21 @@ def test_rtu_bytesize_7_and_sub_millisecond_ioctl_delays_are_errors() -> None:
         "m.yaml:2:96: buses.l.rs485.delay_before_tx: delay_before_tx 200us: the kernel's RS-485 ioctl takes whole "
         "milliseconds (round it to ms, or use mode rts for sub-millisecond delays)",
     ]
+
+
+def test_broadcast_write_overlaps_the_same_register_of_any_unit() -> None:
+    """A unit-0 (broadcast) target reaches every unit: overlapping a unit's own target is an error, located."""
+    text = (
+        "buses:\n"
+        "  l: {kind: modbus_rtu, device: /dev/ttyS4}\n"
+        "devices:\n"
+        "  io: {bus: l, unit_id: 3, segments: {c: {direction: to_device,\n"
+        "       fields: {o: {type: UINT, to: {holding: 5}}}}}}\n"
+        "  all: {bus: l, unit_id: 0, segments: {b: {direction: to_device,\n"
+        "       fields: {o: {type: UINT, to: {holding: 5}}}}}}\n"
+    )
+    with pytest.raises(ConfigError) as info:
+        loads(text, "m.yaml")
+    [problem] = info.value.problems
+    assert problem.line == 7 and "unit 0 (broadcast: every unit)" in problem.message
+    assert "devices.io.segments.c.fields.o" in problem.message

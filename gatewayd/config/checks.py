@@ -92,22 +92,28 @@ def _segment_names(report: Report, sites: Sites, types: StructTable) -> None:
 
 
 def overlapping_writes(report: Report, sites: Sites) -> None:
-    """Two writes to one register of one unit, at the second (also used within one profile device)."""
-    groups: defaultdict[tuple[str, int, Table], list[Write]] = defaultdict(list)
+    """Two writes to one register of one unit, at the second (also used within one profile device).
+
+    A broadcast (unit 0) write reaches every unit of its bus, so it overlaps the same register of any unit."""
+    groups: defaultdict[tuple[str, Table], list[Write]] = defaultdict(list)
     for write in sites.writes:
-        groups[(write.bus, write.unit_id, write.table)].append(write)
-    for (bus, unit_id, _), writes in groups.items():
+        groups[(write.bus, write.table)].append(write)
+    for (bus, _), writes in groups.items():
         ordered = sorted(writes, key=lambda w: (w.at.line, w.at.column))
         for i, write in enumerate(ordered):
             earlier = next(
-                (w for w in ordered[:i] if w.overlaps(write) and (w.group is None or w.group != write.group)), None
+                (w for w in ordered[:i]
+                 if (w.unit_id == write.unit_id or 0 in (w.unit_id, write.unit_id))
+                 and w.overlaps(write) and (w.group is None or w.group != write.group)),
+                None,
             )
             if earlier is None:
                 continue
+            unit = f"unit {write.unit_id}" if write.unit_id else "unit 0 (broadcast: every unit)"
             report.error(
                 write.at,
                 write.path,
-                f"writes {write.describe()} of {bus} unit {unit_id}, which {earlier.path} "
+                f"writes {write.describe()} of {bus} {unit}, which {earlier.path} "
                 f"at {report.where(earlier.at)} also writes ({earlier.describe()})",
                 "two commands to one register would overwrite each other",
             )
