@@ -9,7 +9,7 @@ from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 
 
 class RegisterDriver(Protocol):
-    """A register-oriented bus link (Modbus TCP now; RTU and others later), shared by the devices on that bus.
+    """A register-oriented bus link (Modbus TCP, RTU, RTU over TCP, UDP), shared by the devices on that bus.
 
     The constructor only stores its typed bus config; IO starts in `connect()`. Methods raise
     `TransportError` (link down: the caller reconnects with backoff), `DeviceTimeout` or `DeviceError`
