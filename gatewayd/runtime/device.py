@@ -5,7 +5,8 @@ truncated them), the bus link is ensured, outputs are restored after a loss of c
 then the level commands of this run unless the deadman fired), to_ros segments are read and published, and
 to_device segments are looked at and their commands written. Command segments are looked at even while the
 device is unreachable, so the deadman keeps time. A unit that times out is backed off on its own, so it costs
-the other devices of a shared bus at most one timeout per backoff step.
+the other devices of a shared bus at most one timeout per backoff step. The ROS -> device half (restore,
+commands, writes) is gatewayd/runtime/outputs.py.
 """
 
 from __future__ import annotations
@@ -19,11 +20,12 @@ from typing import Any
 
 import structlog
 
-from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest, encode, plan_reads, plan_writes
+from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest, plan_reads
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Table, Value
 from gatewayd.runtime.link import BusLink, LinkDown
+from gatewayd.runtime.outputs import Outputs
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.segment import Segment as ShmSegment
 
@@ -67,6 +69,7 @@ class DeviceTask:
         self._last_start = 0.0
         self.last_beat = time.monotonic()  # end of the last cycle, for the watchdog
         self._log = log.bind(device=device.name)
+        self._outputs = Outputs(device, self._slots, self.stats, self._send, self._guard, self._log)
 
     @property
     def slots(self) -> tuple[Slot, ...]:
@@ -355,101 +358,17 @@ class DeviceTask:
             await self._guard(slot, slot.shm.publish(data, Quality.GOOD, stamp))
             slot.quality, slot.last_good = Quality.GOOD, now
 
-    # -- ROS -> device ------------------------------------------------------------------------------------
+    # -- ROS -> device: gatewayd/runtime/outputs.py ----------------------------------------------------------
 
     async def _restore_outputs(self) -> None:
-        """After startup or a loss of contact: constants (device settings), then safe values, then the level
-        commands of this run unless the deadman fired meanwhile (checked here too: the writer may have gone
-        quiet during the outage)."""
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.tracker is None:
-                continue
-            slot.tracker.expire(now)
-            constants = slot.tracker.constants()
-            if constants:  # device settings first: e.g. the module's watchdog, before any output
-                await self._write(slot, constants)
-            safe = slot.tracker.safe_values()
-            if safe:
-                await self._write(slot, safe)
-            replay = slot.tracker.replay_values()
-            if replay:
-                await self._write(slot, replay)
+        await self._outputs.restore()
         self._restore = False
 
     async def _commands(self, *, online: bool) -> None:
-        """Look at every command segment; write what the rules ask for when `online`, else only keep time."""
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.tracker is None or slot.shm is None:
-                continue
-            snap = await self._guard(slot, slot.shm.read())
-            if snap is None:
-                continue
-            decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
-            if decision.fired:
-                self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
-                if online:
-                    await self._write(slot, decision.writes)
-                    slot.tracker.applied_safe(decision.writes)
-                continue  # the writer's last result stands: safe values are not its command
-            if not decision.writes and not decision.seq_advanced:
-                continue
-            if not online:
-                if decision.writes:
-                    self._log.warning("command not delivered: device unreachable", segment=slot.segment.name,
-                                      fields=sorted(decision.writes))
-                slot.result = Result.DEVICE_ERROR
-            elif decision.writes:
-                try:
-                    slot.result = await self._write(slot, decision.writes, atomic=True)
-                except TransportError:
-                    await self._guard(slot, slot.shm.report(decision.seq, Result.DEVICE_ERROR, Quality.COMM_LOST))
-                    raise
-            else:
-                slot.result = Result.APPLIED  # the device already has every value from us
-            quality = Quality.GOOD if online else Quality.COMM_LOST
-            await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
+        await self._outputs.look(online=online)
 
     async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
-        """Encode, range-check and write these fields in as few requests as possible; the worst outcome.
-
-        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is written.
-        A command block such as the HC10's (target, action, then the id that starts it) must never go out
-        with a field missing: the device would act on what its registers held before."""
-        assert slot.tracker is not None
-        words: dict[Any, int] = {}
-        worst = Result.APPLIED
-        refused: list[str] = []
-        for name, value in values.items():
-            enc = encode(slot.segment.field(name), value)
-            if enc.result is Result.REFUSED:
-                refused.append(name)
-                self._log.warning("command refused", segment=slot.segment.name, field=name, reason=enc.reason)
-            else:
-                if enc.result is Result.CLAMPED:
-                    self.stats.clamped += 1
-                words.update(enc.words)
-            worst = max(worst, enc.result)
-        if refused:
-            self.stats.refused += 1
-            for name in values if atomic else refused:
-                slot.tracker.forget(name)  # never replayed after a reconnect either
-            if atomic:
-                self._log.warning("command refused whole: nothing written", segment=slot.segment.name,
-                                  refused=refused, held_back=sorted(set(values) - set(refused)))
-                return Result.REFUSED
-        if not words:
-            return worst
-        batch = plan_writes(words, write_fc=self.device.write_fc)
-        try:
-            await self._send(batch)
-        except DeviceError as exc:
-            self.stats.device_errors += 1
-            self._log.error("command failed", segment=slot.segment.name, error=str(exc))
-            return Result.DEVICE_ERROR
-        self.stats.commands += 1
-        return worst
+        return await self._outputs.write(slot, values, atomic=atomic)
 
     # -- stop ---------------------------------------------------------------------------------------------
 
