@@ -214,7 +214,8 @@ async def test_zones_rtu_field_request_refusal_and_deadman_to_largest(tmp_path: 
 
 
 async def test_io8_tcp_watchdog_shorter_than_the_poll_shows_as_expired(tmp_path: Path) -> None:
-    """A 50 ms watchdog polled every 200 ms: the module drops the output between polls and io_state says why."""
+    """A 50 ms watchdog polled every 200 ms: the module drops the output between polls, io_state says why, and
+    gatewayd restores the outputs because the profile marks that bit `restores_outputs`."""
     async with Io8Sim() as sim, Rig(tmp_path, IO_TCP_MAP, port=sim.port) as rig:
         await until(lambda: good(rig, "io1", "io_state"), what="daemon polling")
         assert sim.model.watchdog_writes == [50]
@@ -223,6 +224,11 @@ async def test_io8_tcp_watchdog_shorter_than_the_poll_shows_as_expired(tmp_path:
         assert 0b1000 in sim.model.output_history
         await until(lambda: value(rig, "io1", "io_state", "watchdog_expired") is True, 3.0, "watchdog_expired")
         assert value(rig, "io1", "io_state", "do3") is False
+        # `restores_outputs`: the expired bit makes gatewayd restore the module: watchdog, safe values, then the
+        # standing command again, so the segment's APPLIED stays true to the outputs.
+        await until(lambda: sim.model.output_history.count(0b1000) >= 2 and len(sim.model.watchdog_writes) >= 2,
+                    3.0, "outputs restored after the module dropped them")
+        assert any(e.get("event") == "device dropped its outputs; restoring them" for e in rig.events())
 
 
 # ---------------------------------------------------------------------------------------------------------------

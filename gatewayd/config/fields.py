@@ -24,11 +24,16 @@ from gatewayd.config.wire import parse_wire
 from gatewayd.config.yamlmarks import MapNode, Node
 from gatewayd.model import CType, Direction, Encoding, Field, OnRange, Prim, Register, Scalar, StructType, Value
 
-FIELD_KEYS = ("type", "from", "to", "scale", "offset", "unit", "min", "max", "on_range", "once", "safe", "value")
+FIELD_KEYS = (
+    "type", "from", "to", "scale", "offset", "unit", "min", "max", "on_range", "once", "safe", "value",
+    "restores_outputs",
+)
 
 # Keys that belong to one direction only, and why, as said when they appear on the other.
 ONLY_TO_ROS = {
     "from": "'from' is where a to_ros field is read; a to_device field is written: use 'to'",
+    "restores_outputs": "'restores_outputs' watches a status bit the device reports, so it applies to to_ros "
+    "fields only",
 }
 ONLY_TO_DEVICE = {
     "to": "'to' is where a to_device field is written; a to_ros field is read: use 'from'",
@@ -74,6 +79,13 @@ def parse_field(
         safe = safe_value(report, safe_node, join(path, "safe"), ctype, target, (scale, offset, lo, hi))
     constant_ok, constant = _constant(report, mapping, path, (direction, ctype), wires, (scale, offset, lo, hi))
     unit = get_str(report, mapping, "unit", path)
+    restores = get_bool(report, mapping, "restores_outputs", path) or False
+    if restores and ctype is not None and ctype != Scalar(Prim.BOOL):
+        entry = mapping.entry("restores_outputs")
+        if entry is not None:
+            report.error(entry.key, join(path, "restores_outputs"), "'restores_outputs' needs a BOOL field",
+                         "it watches one status bit, e.g. a module's watchdog-expired flag")
+        restores = False
     if ctype is None or wires is None or not constant_ok:
         return None
     return Field(
@@ -90,6 +102,7 @@ def parse_field(
         once=once,
         safe=safe,
         constant=constant,
+        restores_outputs=restores,
     )
 
 

@@ -169,6 +169,8 @@ def _field(field: Field) -> _Flow:
         out["on_range"] = field.on_range.value
     if field.once:
         out["once"] = True
+    if field.restores_outputs:
+        out["restores_outputs"] = True
     if field.safe is not None:
         out["safe"] = _value(field.type, field.safe)
     if field.constant is not None:

@@ -36,7 +36,7 @@ segments:
       do5: {type: BOOL, from: {input: 2, bit: 5}}
       do6: {type: BOOL, from: {input: 2, bit: 6}}
       do7: {type: BOOL, from: {input: 2, bit: 7}}
-      watchdog_expired: {type: BOOL, from: {input: 1, bit: 0}}
+      watchdog_expired: {type: BOOL, from: {input: 1, bit: 0}, restores_outputs: true}
   # ROS -> device: the outputs as coils (one FC15 when several change), off when commands stop.
   io_cmd:
     direction: to_device

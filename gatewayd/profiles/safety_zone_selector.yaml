@@ -45,4 +45,4 @@ segments:
       protective_clear: {type: BOOL, from: {input: 0, bit: 0}}
       warning_clear:    {type: BOOL, from: {input: 0, bit: 1}}
       scanner_ok:       {type: BOOL, from: {input: 0, bit: 2}}
-      watchdog_expired: {type: BOOL, from: {input: 1, bit: 0}}
+      watchdog_expired: {type: BOOL, from: {input: 1, bit: 0}, restores_outputs: true}

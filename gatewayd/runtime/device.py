@@ -69,6 +69,9 @@ class DeviceTask:
         self._last_start = 0.0
         self.last_beat = time.monotonic()  # end of the last cycle, for the watchdog
         self._log = log.bind(device=device.name)
+        self._restorers = {s.name: tuple(f.name for f in s.fields if f.restores_outputs)
+                           for s in device.segments if any(f.restores_outputs for f in s.fields)}
+        self._restorer_seen: dict[tuple[str, str], bool] = {}
         self._outputs = Outputs(device, self._slots, self.stats, self._send, self._guard, self._log)
 
     @property
@@ -353,10 +356,24 @@ class DeviceTask:
             try:
                 values = {name: dec(image) for name, dec in slot.decoders}
                 data = slot.layout.pack(values)
+                if self._restorers:
+                    self._watch_restorers(slot, values)
             except (ValueError, OverflowError, struct.error) as exc:
                 raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}") from exc
             await self._guard(slot, slot.shm.publish(data, Quality.GOOD, stamp))
             slot.quality, slot.last_good = Quality.GOOD, now
+
+    def _watch_restorers(self, slot: Slot, values: Mapping[str, Value]) -> None:
+        """A `restores_outputs` bit that turns true (e.g. the module's watchdog expired and dropped its outputs):
+        restore them at the next cycle, exactly as after a loss of contact."""
+        for name in self._restorers.get(slot.segment.name, ()):
+            now_set = bool(values.get(name))
+            key = (slot.segment.name, name)
+            if now_set and not self._restorer_seen.get(key, False):
+                self._log.warning("device dropped its outputs; restoring them", segment=slot.segment.name,
+                                  field=name)
+                self._restore = True
+            self._restorer_seen[key] = now_set
 
     # -- ROS -> device: gatewayd/runtime/outputs.py ----------------------------------------------------------
 
