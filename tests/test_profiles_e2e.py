@@ -451,6 +451,6 @@ async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path
         # One corrupt reply is a miss, not a loss of contact: no safe values, no output toggling, no failure.
         assert line.io.output_history == history
         assert [e for e in rig.events() if e.get("device") == "io1" and e.get("event") == "device failed"] == failures
-        assert seg(rig, "io1", "io_state")["quality"] == "GOOD"
+        await until(lambda: good(rig, "io1", "io_state"), what="io1 GOOD (a lone miss only ages the data)")
         line.sim.mute_units = set()
         await until(lambda: good(rig, "zones", "zone_state"), 10.0, "unit 4 back")

@@ -204,7 +204,7 @@ class DeviceTask:
         self._looked = False
         self._deadline = deadline if deadline is not None else start + self.device.poll
         if start < self._retry_at and self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
-            # Backed off after a single miss: skip this slot; the data ages (and turns STALE if it lasts), the
+            # Backed off after a second miss in a row: skip this slot; the data ages (and turns STALE if it lasts), the
             # commands wait for the next look. Not an error, not a loss of contact.
             self.stats.polls += 1
             await self._touch()
@@ -275,7 +275,8 @@ class DeviceTask:
             self.stats.timeouts += 1
             self._misses += 1
             self._timeout_error = str(exc)
-            self._retry_at = time.monotonic() + self._backoff.next_delay()
+            if self._misses > 1:  # a lone miss is retried at the next poll; from the second on, back off
+                self._retry_at = time.monotonic() + self._backoff.next_delay()
             if self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
                 self.stats.last_error = str(exc)
                 return
