@@ -430,7 +430,9 @@ async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path
         after = (await rig.status())["buses"]["rs485"]["traffic"]["timeouts"].get("4", 0)
         period, timeout = 0.020, 0.100  # io1's poll and the line's timeout in LINE_MAP
         assert gained >= (2.0 - (after - before) * timeout) / period - 5, (gained, after - before)
-        assert seg(rig, "io1", "io_state")["quality"] == "GOOD"
+        # While unit 4's request holds the line for its 100 ms timeout, io1's sample outlives its 60 ms
+        # stale_after and honestly reads STALE; it is GOOD again as soon as its next read lands.
+        await until(lambda: good(rig, "io1", "io_state"), what="io1 GOOD between unit 4's tries")
         history = list(line.io.output_history)
         failures = [e for e in rig.events() if e.get("device") == "io1" and e.get("event") == "device failed"]
         line.sim.corrupt_next(1)
