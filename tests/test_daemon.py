@@ -276,7 +276,9 @@ async def test_exception_response_marks_device_error_and_others_carry_on(tmp_pat
         await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
         plc.exception_code = 2
         await until(lambda: rig.segment("conveyor", "state")["quality"] == "DEVICE_ERROR", what="DEVICE_ERROR")
-        assert rig.segment("meter", "meter")["quality"] == "GOOD"
+        seq = rig.segment("meter", "meter")["seq"]
+        await until(lambda: rig.segment("meter", "meter")["seq"] > seq + 3
+                    and rig.segment("meter", "meter")["quality"] == "GOOD", what="the other device GOOD and polling")
         plc.exception_code = None
         await until(lambda: rig.segment("conveyor", "state")["quality"] == "GOOD", what="recovery")
 
