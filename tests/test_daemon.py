@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import shutil
 import signal
@@ -515,3 +516,19 @@ async def test_dead_unit_on_shared_bus_does_not_disturb_the_healthy_one(tmp_path
             assert await gw.get(Register(Table.HOLDING, 40, Encoding.FLOAT32), unit=1) == 1.5
             writes = status["devices"]["good"]["commands"]
             assert writes <= 2, writes  # startup safe value + the command; no safe/replay churn
+
+
+@pytest.mark.timeout(60)
+async def test_gatewayctl_status_text_and_json(tmp_path, servers) -> None:
+    """`gatewayctl status` prints each bus and device with its figures; `--json` is the control socket's picture."""
+    async with _rig(tmp_path, servers) as rig:
+        await until(lambda: _good(rig, "conveyor", "state", after=3), what="daemon polling")
+        text = await _ctl(rig, "status", "--socket", rig.socket)
+        assert text.returncode == 0, text.stderr
+        out = text.stdout
+        assert "gatewayd: 2/2 devices good" in out
+        assert "bus plc (modbus_tcp): up" in out and "device conveyor on plc: GOOD, poll 50 ms" in out
+        assert f"{rig.name('cmd')} (to_device): deadman unarmed (unguarded" in out
+        as_json = await _ctl(rig, "status", "--socket", rig.socket, "--json")
+        doc = json.loads(as_json.stdout)
+        assert doc["devices"]["meter"]["state"] == "GOOD" and doc["buses"]["other"]["up"] is True
