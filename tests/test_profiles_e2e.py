@@ -456,3 +456,31 @@ async def test_rtu_mute_unit_backed_off_alone_and_status_shows_the_line(tmp_path
         await until(lambda: good(rig, "io1", "io_state"), what="io1 GOOD (a lone miss only ages the data)")
         line.sim.mute_units = set()
         await until(lambda: good(rig, "zones", "zone_state"), 10.0, "unit 4 back")
+
+
+BROADCAST_MAP = SHM + """
+buses:
+  rs485: {{kind: modbus_rtu, device: "{link}", baudrate: 115200, parity: N, stopbits: 1, timeout: 100ms,
+          turnaround: 20ms}}
+devices:
+  all_modules:
+    bus: rs485
+    unit_id: 0
+    poll: 50ms
+    segments:
+      t{sfx}_all_cmd:
+        direction: to_device
+        fields:
+          lamp: {{type: BOOL, to: {{coil: 7}}}}
+"""
+
+
+async def test_broadcast_command_reaches_every_module_on_the_line(tmp_path: Path, line: Line) -> None:
+    """A unit-0 device's command is one broadcast frame: both modules switch DO7, no reply is awaited."""
+    async with Rig(tmp_path, BROADCAST_MAP, link=line.link) as rig:
+        segment = f"t{rig.sfx}_all_cmd"
+        await until(lambda: rig.dump("all_modules")["segments"][segment]["quality"] == "GOOD", what="line up")
+        assert await ctl_write(rig, segment, "lamp=true") == 0
+        await until(lambda: line.io.outputs & 0x80 and line.zones.outputs & 0x80, 3.0, "DO7 on both modules")
+        traffic = (await rig.status())["buses"]["rs485"]["traffic"]
+        assert traffic["broadcasts"] >= 1 and traffic["timeouts"] == {}
