@@ -57,6 +57,7 @@ def segment_state(segment: Segment) -> dict[str, Any]:
 
 
 def device_state(device: Device) -> dict[str, Any]:
+    """A device in the documented `dump --json` shape, read straight from its segments."""
     return {"device": device.name, "segments": {s.name: segment_state(s) for s in device.segments}}
 
 

@@ -154,6 +154,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
+    """The command line of `gatewayctl`: one subcommand per job."""
     p = argparse.ArgumentParser(prog="gatewayctl", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--config", "-c", help="device map (default $GATEWAYD_CONFIG or /etc/gatewayd/gatewayd.yaml)")
     sub = p.add_subparsers(dest="command", required=True)

@@ -26,6 +26,7 @@ class Arbiter:
 
     @property
     def queued(self) -> int:
+        """How many devices wait for the line now."""
         return sum(1 for *_, f in self._waiting if not f.done())
 
     @asynccontextmanager

@@ -67,6 +67,7 @@ class CommandTracker:
 
     @property
     def deadman(self) -> Deadman:
+        """Where the deadman stands now, for `gatewayctl status`."""
         if self._segment.deadman is None:
             return Deadman.NONE
         if self._fired:
@@ -75,6 +76,7 @@ class CommandTracker:
 
     @property
     def seq(self) -> int:
+        """The writer sequence last seen in the segment."""
         return self._seq or 0
 
     def safe_values(self) -> dict[str, Value]:

@@ -57,6 +57,7 @@ class ControlServer:
             writer.close()
 
     async def close(self) -> None:
+        """Stop serving and remove the socket file (at exit; the next start binds anew)."""
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()

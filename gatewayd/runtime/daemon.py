@@ -47,6 +47,7 @@ class Daemon:
         self._control: ControlServer | None = None
 
     async def run(self) -> int:
+        """Start, serve until SIGTERM/SIGINT, stop with safe values; the exit status."""
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGTERM, self._stop.set)
         loop.add_signal_handler(signal.SIGINT, self._stop.set)
@@ -126,6 +127,7 @@ class Daemon:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line of `gatewayd`."""
     parser = argparse.ArgumentParser(prog="gatewayd", description="Fieldbus gateway daemon (ROBIN segments).")
     parser.add_argument("--config", "-c", help=f"device map (default $GATEWAYD_CONFIG or {DEFAULT_CONFIG})")
     parser.add_argument("--control-socket", help="override gateway.control_socket")

@@ -76,6 +76,7 @@ class DeviceTask:
 
     @property
     def slots(self) -> tuple[Slot, ...]:
+        """This device's segments with their state (the gateway's status and degraded check read them)."""
         return tuple(self._slots)
 
     # -- segments -----------------------------------------------------------------------------------------

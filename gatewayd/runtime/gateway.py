@@ -160,6 +160,7 @@ class Gateway:
         return True
 
     def failed_segments(self) -> list[tuple[str, str]]:
+        """(name, error) of every segment that cannot be opened now: the daemon runs DEGRADED."""
         return [(s.segment.name, s.error) for t in self._tasks.values() for s in t.slots if s.error]
 
     def summary(self) -> str:

@@ -57,6 +57,7 @@ class BusLink:
 
     @property
     def up(self) -> bool:
+        """Whether the driver holds a usable connection right now."""
         return self.driver.connected
 
     async def ensure(self, *, force: bool = False) -> None:
@@ -91,4 +92,5 @@ class BusLink:
         self._retry_at = time.monotonic() + self._backoff.next_delay()
 
     async def close(self) -> None:
+        """Close the connection for good (the daemon stops, or a reload dropped this bus)."""
         await self.driver.close()

@@ -20,6 +20,7 @@ class Notifier:
 
     @property
     def enabled(self) -> bool:
+        """Whether systemd gave us a notify socket (Type=notify)."""
         return self._sock is not None
 
     def send(self, **fields: str) -> None:
@@ -39,6 +40,7 @@ class Notifier:
         return int(usec) / 2e6
 
     def close(self) -> None:
+        """Release the socket at exit."""
         if self._sock is not None:
             self._sock.close()
             self._sock = None

@@ -47,6 +47,7 @@ class Slot:
 
     @classmethod
     def of(cls, segment: Segment) -> Slot:
+        """A slot for a segment: a command tracker for to_device, prepared decoders for to_ros."""
         if segment.direction is Direction.TO_DEVICE:
             return cls(segment=segment, layout=layout_of(segment), tracker=CommandTracker(segment))
         decoders = tuple((f.name, decoder(f)) for f in segment.fields)
