@@ -144,6 +144,35 @@ class StructType:
 CType: TypeAlias = Scalar | String | Time | Array | StructType
 
 
+def type_name(ctype: CType) -> str:
+    """The map's (IEC) spelling of a type, for messages and the expanded map: `ARRAY[0..5] OF REAL`."""
+    if isinstance(ctype, Scalar):
+        return ctype.prim.value
+    if isinstance(ctype, String):
+        return f"STRING[{ctype.length}]"
+    if isinstance(ctype, Time):
+        return "TIME"
+    if isinstance(ctype, Array):
+        return f"ARRAY[{ctype.low}..{ctype.high}] OF {type_name(ctype.element)}"
+    return ctype.name
+
+
+# C11 and C++20 keywords: names in the map become C struct and member names (robin_bridge compiles the
+# generated header as C++), so none of them may be one.
+C_KEYWORDS = frozenset(
+    """
+    auto break case char const continue default do double else enum extern float for goto if inline int long
+    register restrict return short signed sizeof static struct switch typedef union unsigned void volatile while
+    _Alignas _Alignof _Atomic _Bool _Complex _Generic _Imaginary _Noreturn _Static_assert _Thread_local
+    alignas alignof and and_eq asm bitand bitor bool catch char8_t char16_t char32_t class compl concept consteval
+    constexpr constinit const_cast co_await co_return co_yield decltype delete dynamic_cast explicit export false
+    friend mutable namespace new noexcept not not_eq nullptr operator or or_eq private protected public
+    reinterpret_cast requires static_assert static_cast template this thread_local throw true try typeid typename
+    using virtual wchar_t xor xor_eq
+    """.split()  # noqa: SIM905 -- a keyword list reads best as the words themselves
+)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Wire mapping (Modbus)
 

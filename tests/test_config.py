@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gatewayd.config import load, loads, validate
-from gatewayd.config.ctypes_parse import parse_type, type_name
+from gatewayd.config.ctypes_parse import parse_type
 from gatewayd.config.durations import UNITS, parse_duration
 from gatewayd.config.hints import Invalid
 from gatewayd.errors import ConfigError, Problem
@@ -37,6 +37,7 @@ from gatewayd.model import (
     Table,
     Time,
     WriteFc,
+    type_name,
 )
 
 MAPS = Path(__file__).parent / "maps"

@@ -12,25 +12,14 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 
-from gatewayd.model import Array, Config, CType, Scalar, String, StructType, Time
+from gatewayd.model import C_KEYWORDS, Array, Config, CType, Scalar, String, StructType, Time, type_name
 from gatewayd.model import Segment as SegmentSpec
-from gatewayd.shm.layout import Layout, layout_of, struct_slots, type_name
+from gatewayd.shm.layout import Layout, layout_of, struct_slots
 
 TIME_STRUCT = "gatewayd_time"
 GUARD = "GATEWAYD_SEGMENTS_H"
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-# C11 and C++ keywords a member or struct name must not be.
-_KEYWORDS = frozenset(
-    (  # noqa: SIM905 -- a word list reads better as words than as 84 quoted items
-        "alignas alignof and asm auto bool break case catch char class const constexpr continue decltype default "
-        "delete do double else enum explicit export extern false float for friend goto if inline int long mutable "
-        "namespace new noexcept not nullptr operator or private protected public register restrict return short "
-        "signed sizeof static static_assert struct switch template this throw true try typedef typeid typename "
-        "union unsigned using virtual void volatile while xor _Alignas _Alignof _Atomic _Bool _Complex _Generic "
-        "_Imaginary _Noreturn _Static_assert _Thread_local"
-    ).split()
-)
 
 _PRELUDE = f"""\
 #include <stddef.h>
@@ -169,6 +158,6 @@ def _post_order(ctype: CType) -> Iterator[StructType]:
 
 
 def _ident(name: str, what: str) -> str:
-    if not _IDENT.match(name) or name in _KEYWORDS or name == TIME_STRUCT:
+    if not _IDENT.match(name) or name in C_KEYWORDS or name == TIME_STRUCT:
         raise ValueError(f"{what} {name!r} is not usable as a C identifier")
     return name

@@ -85,16 +85,3 @@ def _array(name: str, structs: Mapping[str, StructType]) -> Array:
             "flatten it to one ARRAY",
         )
     return Array(element, low, high)
-
-
-def type_name(ctype: CType) -> str:
-    """The map's spelling of a type, for messages."""
-    if isinstance(ctype, Scalar):
-        return ctype.prim.value
-    if isinstance(ctype, String):
-        return f"STRING[{ctype.length}]"
-    if isinstance(ctype, Time):
-        return "TIME"
-    if isinstance(ctype, Array):
-        return f"ARRAY[{ctype.low}..{ctype.high}] OF {type_name(ctype.element)}"
-    return ctype.name

@@ -6,7 +6,6 @@ from collections.abc import Mapping
 from fractions import Fraction
 
 from gatewayd.config.compat import Finding, element, numeric_prim, read_problems, write_problems
-from gatewayd.config.ctypes_parse import type_name
 from gatewayd.config.reading import (
     Report,
     as_map,
@@ -22,7 +21,19 @@ from gatewayd.config.structs import get_type
 from gatewayd.config.values import bounds, safe_value
 from gatewayd.config.wire import parse_wire
 from gatewayd.config.yamlmarks import MapNode, Node
-from gatewayd.model import CType, Direction, Encoding, Field, OnRange, Prim, Register, Scalar, StructType, Value
+from gatewayd.model import (
+    CType,
+    Direction,
+    Encoding,
+    Field,
+    OnRange,
+    Prim,
+    Register,
+    Scalar,
+    StructType,
+    Value,
+    type_name,
+)
 
 FIELD_KEYS = (
     "type", "from", "to", "scale", "offset", "unit", "min", "max", "on_range", "once", "safe", "value",

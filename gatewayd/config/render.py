@@ -14,7 +14,6 @@ from typing import Any
 import yaml
 
 from gatewayd.config.compat import element, numeric_prim
-from gatewayd.config.ctypes_parse import type_name
 from gatewayd.config.durations import parse_duration
 from gatewayd.model import (
     Array,
@@ -36,6 +35,7 @@ from gatewayd.model import (
     Time,
     Value,
     WriteFc,
+    type_name,
 )
 
 HEADER = "# The device map with every profile expanded (gatewayctl validate --expand); it parses to the same model.\n"

@@ -10,10 +10,9 @@ from __future__ import annotations
 from fractions import Fraction
 
 from gatewayd.config.compat import FLT_MAX, encoding_range, numeric_prim, round_half_away
-from gatewayd.config.ctypes_parse import type_name
 from gatewayd.config.reading import Report, describe, join, scalar_number, value_of
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
-from gatewayd.model import Array, CType, Prim, Register, String, StructType, Time, Value
+from gatewayd.model import Array, CType, Prim, Register, String, StructType, Time, Value, type_name
 
 UINT32_MAX = (1 << 32) - 1
 

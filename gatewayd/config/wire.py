@@ -11,7 +11,6 @@ from __future__ import annotations
 from math import ceil
 
 from gatewayd.config.compat import element, kind_problem
-from gatewayd.config.ctypes_parse import type_name
 from gatewayd.config.reading import (
     Report,
     as_map,
@@ -23,7 +22,20 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node
-from gatewayd.model import Array, CType, Encoding, Order, Prim, Register, Scalar, String, StructType, Table, Time
+from gatewayd.model import (
+    Array,
+    CType,
+    Encoding,
+    Order,
+    Prim,
+    Register,
+    Scalar,
+    String,
+    StructType,
+    Table,
+    Time,
+    type_name,
+)
 
 TABLE_KEYS = ("coil", "discrete", "input", "holding")
 LAYOUT_KEYS = ("encoding", "byte_order", "word_order", "count", "bit")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gatewayd.errors import SegmentError
-from gatewayd.model import Array, CType, Prim, Scalar, Segment, String, StructType, Time, Value
+from gatewayd.model import Array, CType, Prim, Scalar, Segment, String, StructType, Time, Value, type_name
 from gatewayd.shm.packing import PACK_ERRORS, Codec, compile_codec
 
 # A C type's member list as this module needs it: anything with `name` and `type` (model.Field, model.Member).
@@ -213,12 +213,3 @@ def _describe(ctype: CType) -> str:
     if isinstance(ctype, Array):
         return f"ARRAY[{ctype.count}]{_describe(ctype.element)}"
     return _describe_struct(_place(ctype.members)[0])
-
-
-def type_name(ctype: CType) -> str:
-    """The IEC spelling of a type, for messages."""
-    if isinstance(ctype, StructType):
-        return ctype.name
-    if isinstance(ctype, Array):
-        return f"ARRAY[{ctype.low}..{ctype.high}] OF {type_name(ctype.element)}"
-    return _describe(ctype)
