@@ -306,16 +306,17 @@ class DeviceTask:
                 await self._guard(slot, slot.shm.set_quality(quality))
 
     async def _touch(self) -> None:
-        """Heartbeat every segment; STALE where a sample outlived stale_after; command segments follow the
-        device's state."""
+        """Heartbeat every segment this cycle left untouched (a publish or report already carried a fresh
+        one); STALE where a sample outlived stale_after; command segments follow the device's state."""
         await self._mark_stale(time.monotonic())
         for slot in self._slots:
+            written, slot.written = slot.written, False
             if slot.shm is None:
                 continue
             if slot.tracker is not None and slot.quality is not self.state:
                 slot.quality = self.state
                 await self._guard(slot, slot.shm.set_quality(self.state))
-            else:
+            elif not written:
                 await self._guard(slot, slot.shm.heartbeat())
 
     async def _watch_freshness(self) -> None:
@@ -363,7 +364,7 @@ class DeviceTask:
             except (ValueError, OverflowError, struct.error) as exc:
                 raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}") from exc
             await self._guard(slot, slot.shm.publish(data, Quality.GOOD, stamp))
-            slot.quality, slot.last_good = Quality.GOOD, now
+            slot.quality, slot.last_good, slot.written = Quality.GOOD, now, True
 
     def _watch_restorers(self, slot: Slot, values: Mapping[str, Value]) -> None:
         """A `restores_outputs` bit that turns true (e.g. the module's watchdog expired and dropped its outputs):

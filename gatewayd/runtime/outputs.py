@@ -85,6 +85,7 @@ class Outputs:
                 slot.result = Result.APPLIED  # the device already has every value from us
             quality = Quality.GOOD if online else Quality.COMM_LOST
             await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
+            slot.written = True  # the report carried the heartbeat
 
     async def write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
         """Encode, range-check and write these fields in as few requests as possible; the worst outcome.

@@ -43,6 +43,7 @@ class Slot:
     last_good: float = 0.0
     tracker: CommandTracker | None = None
     result: Result = Result.NONE
+    written: bool = False  # the sidecar was written (with a fresh heartbeat) during the current cycle
     decoders: tuple[tuple[str, Callable[[RegisterImage], Value]], ...] = ()
 
     @classmethod
