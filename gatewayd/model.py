@@ -309,6 +309,20 @@ Value: TypeAlias = bool | int | float | str | tuple["Value", ...] | Mapping[str,
 
 
 @dataclass(frozen=True, slots=True)
+class Point:
+    """A field's place in a non-register device: a value its driver produces or takes by name.
+
+    `key` names it in the driver's vocabulary: a BMS protocol's decoded quantity (`voltage`, `cell_voltages`),
+    a DBC signal (`Message.Signal`), a CiA 402 drive quantity (`left.velocity`), a text frame's field. `index`
+    (position in a separated record) and `regex` (pattern with one group) locate it in a configurable frame.
+    """
+
+    key: str
+    index: int | None = None
+    regex: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class Field:
     """One member of a segment's struct, with where it is read from and/or written to.
 
@@ -333,6 +347,31 @@ class Field:
     safe: Value | None = None
     constant: Value | None = None
     restores_outputs: bool = False
+    point: Point | None = None  # where a non-register device's driver reads or writes it (source/target unset)
+
+
+@dataclass(frozen=True, slots=True)
+class RosQos:
+    """The QoS a segment's topic is published or subscribed with (ROS 2 names; ROS 1 uses depth and latching)."""
+
+    depth: int = 1
+    durability: str = "volatile"  # volatile | transient_local (latched in ROS 1)
+    reliability: str = "reliable"  # reliable | best_effort
+
+
+@dataclass(frozen=True, slots=True)
+class RosMapping:
+    """How a segment appears in ROS: topic, message type, which message field carries which segment field.
+
+    `topic` None: the segment's name (ROBIN's rule). `type` None: a message type generated from the segment's
+    struct and named after it. `fields`: (message field path such as `linear.x`, segment field); empty for a
+    generated type (every field) or a `*MultiArray` (the numeric fields in declaration order).
+    """
+
+    topic: str | None = None
+    type: str | None = None
+    fields: tuple[tuple[str, str], ...] = ()
+    qos: RosQos = RosQos()
 
 
 @dataclass(frozen=True, slots=True)
@@ -344,6 +383,8 @@ class Segment:
     fields: tuple[Field, ...]
     deadman: float | None = None
     stale_after: float | None = None
+    ros: RosMapping | None = None
+    cycle: float | None = None  # to_device on a cyclic bus (raw CAN): resend the command this often
 
     def field(self, name: str) -> Field:
         for f in self.fields:
@@ -364,6 +405,7 @@ class Device:
     write_fc: WriteFc = WriteFc.AUTO
     max_gap: int = 8
     timeout: float | None = None
+    protocol: DeviceProtocol | None = None  # non-register devices: what their driver speaks (None: registers)
 
     def stale_after(self, segment: Segment) -> float:
         """A to_ros segment turns STALE after this many seconds without a fresh sample."""
@@ -477,7 +519,83 @@ class ModbusUdpBus:
     kind = "modbus_udp"
 
 
-Bus: TypeAlias = ModbusTcpBus | ModbusRtuBus | ModbusRtuOverTcpBus | ModbusUdpBus
+@dataclass(frozen=True, slots=True)
+class SerialBus:
+    """A plain UART (or USB serial adapter) carrying one device's own protocol: a BMS, a sensor that prints."""
+
+    name: str
+    device: str
+    baudrate: int = 9600
+    parity: Parity = Parity.NONE
+    stopbits: int = 1
+    bytesize: int = 8
+    timeout: float = 0.5
+    rs485: Rs485 | None = None
+    backoff_min: float = 0.5
+    backoff_max: float = 10.0
+
+    kind = "serial"
+
+
+@dataclass(frozen=True, slots=True)
+class CanopenBus:
+    """A CAN bus with CANopen nodes; gatewayd is the NMT master, optional SYNC producer and a heartbeat producer.
+
+    `interface`/`channel` are python-can's (socketcan/can0 on the board, slcan for USB adapters, virtual in
+    tests). `sync`: SYNC period in seconds (None: no SYNC). `heartbeat`: the gateway's own heartbeat period;
+    `node_id` the id it sends it with.
+    """
+
+    name: str
+    interface: str
+    channel: str
+    bitrate: int = 1_000_000
+    sync: float | None = None
+    heartbeat: float = 0.1
+    node_id: int = 127
+    timeout: float = 0.5
+    backoff_min: float = 0.5
+    backoff_max: float = 10.0
+
+    kind = "canopen"
+
+
+@dataclass(frozen=True, slots=True)
+class CanBus:
+    """A CAN bus of plain frames decoded with a DBC file (chargers, many BMSs)."""
+
+    name: str
+    interface: str
+    channel: str
+    bitrate: int = 500_000
+    timeout: float = 0.5
+    backoff_min: float = 0.5
+    backoff_max: float = 10.0
+
+    kind = "can"
+
+
+Bus: TypeAlias = ModbusTcpBus | ModbusRtuBus | ModbusRtuOverTcpBus | ModbusUdpBus | SerialBus | CanopenBus | CanBus
+REGISTER_BUS_KINDS = frozenset({"modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp"})
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceProtocol:
+    """What a non-register device speaks and its protocol's own settings, already checked by config.
+
+    `kind` picks the driver (`jbd`, `daly`, `frames` on a serial bus; `diff_drive`/`cia402` on canopen; `dbc`
+    on can). `options` are that driver's settings as plain values (paths already resolved against the map's
+    directory); each driver module turns them into its own typed settings and documents them.
+    """
+
+    kind: str
+    options: tuple[tuple[str, Value], ...] = ()
+
+    def option(self, name: str, default: Value | None = None) -> Value | None:
+        for key, value in self.options:
+            if key == name:
+                return value
+        return default
 
 
 @dataclass(frozen=True, slots=True)

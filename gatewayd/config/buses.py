@@ -22,9 +22,20 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
-from gatewayd.model import Bus, ModbusRtuBus, ModbusRtuOverTcpBus, ModbusTcpBus, ModbusUdpBus, Parity, Rs485
+from gatewayd.model import (
+    Bus,
+    CanBus,
+    CanopenBus,
+    ModbusRtuBus,
+    ModbusRtuOverTcpBus,
+    ModbusTcpBus,
+    ModbusUdpBus,
+    Parity,
+    Rs485,
+    SerialBus,
+)
 
-BUS_KINDS = ("modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp")
+BUS_KINDS = ("modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp", "serial", "canopen", "can")
 MODBUS_TCP_KEYS = ("kind", "host", "port", "timeout", "backoff")
 NETWORK_KEYS = MODBUS_TCP_KEYS  # modbus_rtu_over_tcp and modbus_udp take the same keys
 MODBUS_RTU_KEYS = (
@@ -42,6 +53,13 @@ MODBUS_RTU_KEYS = (
 )
 RS485_KEYS = ("mode", "rts_active_high", "delay_before_tx", "delay_before_rx")
 BACKOFF_KEYS = ("min", "max")
+SERIAL_KEYS = ("kind", "device", "baudrate", "parity", "stopbits", "bytesize", "timeout", "rs485", "backoff")
+CAN_KEYS = ("kind", "interface", "channel", "bitrate", "timeout", "backoff")
+CANOPEN_KEYS = (*CAN_KEYS, "sync", "heartbeat", "node_id")
+# python-can interfaces gatewayd is tested with; udp_multicast is refused (it sends onto the machine's network)
+CAN_INTERFACES = ("socketcan", "slcan", "virtual", "pcan", "kvaser", "ixxat", "vector", "gs_usb", "serial",
+                  "socketcand", "seeedstudio", "robotell", "cantact", "canalystii", "usb2can", "nican", "neovi")
+CAN_BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
 # Kinds whose devices sit on a serial line: unit ids 1..247, and 0 is the broadcast address.
 SERIAL_KINDS = frozenset({"modbus_rtu", "modbus_rtu_over_tcp"})
 MIN_BAUD, MAX_BAUD = 300, 4_000_000
@@ -104,7 +122,75 @@ def _bus(report: Report, name: str, node: Node, path: str) -> tuple[str | None, 
         return None, None
     if kind == "modbus_rtu":
         return kind, _rtu(report, name, mapping, path)
+    if kind == "serial":
+        return kind, _serial(report, name, mapping, path)
+    if kind in ("canopen", "can"):
+        return kind, _can(report, name, kind, mapping, path)
     return kind, _network(report, name, kind, mapping, path)
+
+
+def _serial(report: Report, name: str, mapping: MapNode, path: str) -> Bus | None:
+    """A plain UART carrying a device's own protocol (a BMS): 8N1 at 9600 unless told otherwise."""
+    check_keys(report, mapping, path, SERIAL_KEYS)
+    device = get_str(report, mapping, "device", path, required=True)
+    baudrate = get_int(report, mapping, "baudrate", path, MIN_BAUD, MAX_BAUD)
+    parity_ok, parity = _parity(report, mapping, path)
+    stopbits = get_int(report, mapping, "stopbits", path, 1, 2)
+    bytesize = get_int(report, mapping, "bytesize", path, 5, 8)
+    timeout = get_duration(report, mapping, "timeout", path)
+    rs485 = _rs485(report, mapping, path) if mapping.entry("rs485") is not None else None
+    backoff = _backoff(report, mapping, path)
+    if device is None or backoff is None or not parity_ok or (mapping.entry("rs485") is not None and rs485 is None):
+        return None
+    default = SerialBus(name, device)
+    return SerialBus(
+        name,
+        device,
+        baudrate=default.baudrate if baudrate is None else baudrate,
+        parity=default.parity if parity is None else parity,
+        stopbits=default.stopbits if stopbits is None else stopbits,
+        bytesize=default.bytesize if bytesize is None else bytesize,
+        timeout=timeout or default.timeout,
+        rs485=rs485,
+        backoff_min=backoff[0] or default.backoff_min,
+        backoff_max=backoff[1] or default.backoff_max,
+    )
+
+
+def _can(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
+    """A CAN bus through python-can: CANopen (gatewayd the NMT master) or plain frames with a DBC file."""
+    check_keys(report, mapping, path, CANOPEN_KEYS if kind == "canopen" else CAN_KEYS)
+    interface = get_str(report, mapping, "interface", path, required=True)
+    channel = get_str(report, mapping, "channel", path, required=True)
+    if interface is not None and interface not in CAN_INTERFACES:
+        at = value_of(report, mapping, "interface", path) or mapping
+        if interface == "udp_multicast":
+            report.error(at, join(path, "interface"), "interface udp_multicast sends CAN frames as IP multicast "
+                         "onto the machine's network", "use socketcan, slcan, or virtual (in one process)")
+        else:
+            report.error(at, join(path, "interface"), f"unknown python-can interface '{interface}'",
+                         did_you_mean(interface, CAN_INTERFACES) or f"known: {', '.join(CAN_INTERFACES)}")
+        interface = None
+    bitrate = get_int(report, mapping, "bitrate", path, 10_000, 1_000_000)
+    if bitrate is not None and bitrate not in CAN_BITRATES:
+        at = value_of(report, mapping, "bitrate", path) or mapping
+        report.warn(at, join(path, "bitrate"), f"bitrate {bitrate} is not one of CiA 301's standard bit rates",
+                    ", ".join(str(b) for b in CAN_BITRATES))
+    timeout = get_duration(report, mapping, "timeout", path)
+    backoff = _backoff(report, mapping, path)
+    if interface is None or channel is None or backoff is None:
+        return None
+    if kind == "can":
+        d = CanBus(name, interface, channel)
+        return CanBus(name, interface, channel, bitrate or d.bitrate, timeout or d.timeout,
+                      backoff[0] or d.backoff_min, backoff[1] or d.backoff_max)
+    sync = get_duration(report, mapping, "sync", path)
+    heartbeat = get_duration(report, mapping, "heartbeat", path)
+    node_id = get_int(report, mapping, "node_id", path, 1, 127)
+    o = CanopenBus(name, interface, channel)
+    return CanopenBus(name, interface, channel, bitrate or o.bitrate, sync, heartbeat or o.heartbeat,
+                      o.node_id if node_id is None else node_id, timeout or o.timeout,
+                      backoff[0] or o.backoff_min, backoff[1] or o.backoff_max)
 
 
 def _network(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:

@@ -22,6 +22,7 @@ from gatewayd.config.reading import (
     join,
     value_of,
 )
+from gatewayd.config.rosmap import parse_ros
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import Device, Direction, Field, Segment, StructType, WriteFc
 
@@ -30,7 +31,7 @@ SETTING_KEYS = ("poll", "write_fc", "max_gap", "timeout")  # what a profile may 
 PROFILE_ONLY = {
     key: f"'{key}' applies to devices with a profile: (docs/profiles.md)" for key in ("base", "prefix", "overrides")
 }
-SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after")
+SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after", "ros")
 FAST_POLL = 0.010
 DEFAULT_POLL = 1.0
 DEFAULT_UNIT_ID = 1
@@ -212,9 +213,10 @@ def parse_segment(
     fields = _fields(report, mapping, path, direction, structs, writes)
     if direction is Direction.TO_DEVICE and fields is not None:
         _command_warnings(report, mapping, path, deadman, fields)
+    ros = parse_ros(report, mapping, path, fields)
     if direction is None or fields is None:
         return None
-    return Segment(name, direction, fields, deadman, stale_after)
+    return Segment(name, direction, fields, deadman, stale_after, ros)
 
 
 def _fields(

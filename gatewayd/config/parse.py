@@ -12,6 +12,7 @@ from gatewayd.config.devices import parse_device
 from gatewayd.config.expand import Profiles
 from gatewayd.config.names import check_name
 from gatewayd.config.profiles import ProfileLibrary
+from gatewayd.config.protocol_devices import Context, bus_kind_of, parse_protocol_device
 from gatewayd.config.reading import (
     Report,
     as_map,
@@ -25,7 +26,7 @@ from gatewayd.config.reading import (
 from gatewayd.config.structs import StructTable
 from gatewayd.config.yamlmarks import MapNode, ScalarNode, compose
 from gatewayd.errors import Problem
-from gatewayd.model import Config, Device, GatewaySettings, ShmSettings
+from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, ShmSettings
 
 __all__ = ["BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS", "parse_map"]
 
@@ -61,7 +62,8 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     profiles = Profiles(library or ProfileLibrary.for_map(file), buses.kinds, structs, sites)
     devices_node = get_map(report, top, "devices", "", required=True)
     profiles.declare_types(report, devices_node)
-    devices = _devices(report, devices_node, structs, sites, profiles)
+    context = Context(Path(file).parent, structs.view(""), sites, buses.kinds)
+    devices = _devices(report, devices_node, structs, sites, profiles, context)
     types = structs.all()
     check_all(report, sites, structs)
     check_bus_load(report, buses.buses, buses.nodes, devices)
@@ -117,7 +119,7 @@ def _mode(report: Report, node: MapNode, path: str) -> int | None:
 
 
 def _devices(
-    report: Report, node: MapNode | None, structs: StructTable, sites: Sites, profiles: Profiles
+    report: Report, node: MapNode | None, structs: StructTable, sites: Sites, profiles: Profiles, context: Context
 ) -> tuple[Device, ...]:
     if node is None:
         return ()
@@ -128,7 +130,10 @@ def _devices(
         path = join("devices", entry.name)
         named = check_name(report, entry.key, path, "device")
         value = entry.value
-        if isinstance(value, MapNode) and value.entry("profile") is not None:
+        kind = bus_kind_of(value, profiles.bus_kinds)
+        if isinstance(value, MapNode) and kind is not None and kind not in REGISTER_BUS_KINDS:
+            device = parse_protocol_device(report, entry.name, value, path, kind, context)
+        elif isinstance(value, MapNode) and value.entry("profile") is not None:
             device = profiles.device(report, entry.name, value, path)
         else:
             device = parse_device(report, entry.name, value, path, profiles.bus_kinds, structs.view(""), sites)

@@ -7,6 +7,7 @@ Fields, struct members and buses are written one per line, in flow style.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from decimal import Decimal
 from typing import Any
@@ -18,6 +19,8 @@ from gatewayd.config.durations import parse_duration
 from gatewayd.model import (
     Array,
     Bus,
+    CanBus,
+    CanopenBus,
     Config,
     CType,
     Device,
@@ -28,9 +31,11 @@ from gatewayd.model import (
     ModbusRtuBus,
     OnRange,
     Order,
+    Parity,
     Register,
     Rs485,
     Segment,
+    SerialBus,
     StructType,
     Time,
     Value,
@@ -105,6 +110,8 @@ def _member(member: Member) -> _Flow:
 
 def _bus(bus: Bus) -> _Flow:
     backoff = _Flow(min=duration(bus.backoff_min), max=duration(bus.backoff_max))
+    if isinstance(bus, SerialBus | CanopenBus | CanBus):
+        return _plain_bus(bus, backoff)
     if not isinstance(bus, ModbusRtuBus):
         return _Flow(kind=bus.kind, host=bus.host, port=bus.port, timeout=duration(bus.timeout), backoff=backoff)
     out = _Flow(kind=bus.kind, device=bus.device, baudrate=bus.baudrate, parity=bus.parity.value)
@@ -114,6 +121,24 @@ def _bus(bus: Bus) -> _Flow:
     out["turnaround"] = duration(bus.turnaround)
     if bus.rs485 != Rs485():
         out["rs485"] = _rs485(bus.rs485)
+    out["backoff"] = backoff
+    return out
+
+
+def _plain_bus(bus: SerialBus | CanopenBus | CanBus, backoff: _Flow) -> _Flow:
+    """The buses of non-register devices: every setting by its map key, durations written as durations."""
+    out = _Flow(kind=bus.kind)
+    for f in dataclasses.fields(bus):
+        value = getattr(bus, f.name)
+        if f.name in ("name", "backoff_min", "backoff_max") or value is None:
+            continue
+        if isinstance(value, Parity):
+            value = value.value
+        elif isinstance(value, Rs485):
+            value = _rs485(value)
+        elif f.name in ("timeout", "sync", "heartbeat"):
+            value = duration(value)
+        out[f.name] = value
     out["backoff"] = backoff
     return out
 

@@ -1,0 +1,20 @@
+"""Devices on `kind: canopen` and `kind: can` buses (placeholder until the CAN issue lands)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from gatewayd.config.reading import Report
+from gatewayd.config.yamlmarks import MapNode
+from gatewayd.model import Device
+
+if TYPE_CHECKING:
+    from gatewayd.config.protocol_devices import Context
+
+
+def parse_can_device(
+    report: Report, name: str, node: MapNode, path: str, kind: str, context: Context
+) -> Device | None:
+    """Not yet: every serial device is refused with a located error."""
+    report.error(node, path, "devices on CAN buses are not supported yet")
+    return None

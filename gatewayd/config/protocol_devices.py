@@ -1,0 +1,64 @@
+"""Devices on buses that are not register buses: a serial BMS, CANopen drives, raw CAN with a DBC file.
+
+Each such bus kind has its own config module, which knows its protocol's keys and builds the device's segments
+(the BMS state segment from `cells:`, the diff-drive segments from the drives, DBC messages into fields). This
+module only routes a device to the module of its bus's kind; they share one signature and the `Context`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from gatewayd.config.checks import Sites
+from gatewayd.config.reading import Report
+from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.model import Device, StructType
+
+
+@dataclass(frozen=True, slots=True)
+class Context:
+    """What a protocol device parser needs beyond its own node: the map's directory (relative paths in the map
+    are relative to it), the declared struct types, the cross-device sites, and the kind of every bus."""
+
+    base: Path
+    structs: Mapping[str, StructType]
+    sites: Sites
+    bus_kinds: Mapping[str, str | None]
+
+
+Parser = Callable[[Report, str, MapNode, str, str, Context], "Device | None"]
+
+
+def bus_kind_of(node: Node, bus_kinds: Mapping[str, str | None]) -> str | None:
+    """The kind of the bus a device mapping names (None when it names none or an unknown one)."""
+    if not isinstance(node, MapNode):
+        return None
+    entry = node.entry("bus")
+    if entry is None or not isinstance(entry.value, ScalarNode) or not isinstance(entry.value.value, str):
+        return None
+    return bus_kinds.get(entry.value.value)
+
+
+def _parser(kind: str) -> Parser | None:
+    if kind == "serial":
+        from gatewayd.config import serial_devices
+
+        return serial_devices.parse_serial_device
+    if kind in ("canopen", "can"):
+        from gatewayd.config import can_devices
+
+        return can_devices.parse_can_device
+    return None
+
+
+def parse_protocol_device(
+    report: Report, name: str, node: MapNode, path: str, kind: str, context: Context
+) -> Device | None:
+    """The Device of a map entry on a bus of `kind` (serial, canopen, can), or None when it is wrong."""
+    parser = _parser(kind)
+    if parser is None:
+        report.error(node, path, f"devices on {kind} buses are not supported")
+        return None
+    return parser(report, name, node, path, kind, context)
