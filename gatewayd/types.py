@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Protocol
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
 
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
+from gatewayd.model import Device, Quality, Result, Value
 
 
 class RegisterDriver(Protocol):
@@ -31,3 +32,73 @@ class RegisterDriver(Protocol):
     ) -> None: ...
 
     async def close(self) -> None: ...
+
+
+# -- devices that are not register maps: a serial BMS, CANopen drives, raw CAN with DBC ----------------------
+
+
+class Sink(Protocol):
+    """Where a sample driver hands what it learned; called on the event loop thread only, never blocks.
+
+    `publish(values, stamp)`: a consistent set of values keyed by `Point.key` (one BMS reply, one PDO, one
+    SYNC cycle's snapshot), taken at wall-clock `stamp` (seconds; None: now). Every to_ros field whose point
+    has one of these keys is updated; each segment touched is packed and published at once, GOOD. A key no
+    field uses is ignored. `lost(quality, reason)`: the device stopped answering or vanished (COMM_LOST), or
+    reports an error of its own (DEVICE_ERROR); its to_ros segments say so until the next publish.
+    """
+
+    def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None: ...
+
+    def lost(self, quality: Quality, reason: str) -> None: ...
+
+
+class SampleDriver(Protocol):
+    """One non-register device on its bus: it produces named values and carries named commands.
+
+    The runtime (gatewayd/runtime/sampled.py) owns segments, quality, stale_after, the deadman, range checks and
+    safe values; the driver knows only its protocol. Methods raise `TransportError` (bus gone: the runtime
+    marks COMM_LOST, calls `start` again with backoff), `DeviceTimeout`/`FrameError` (a miss: three in a row
+    are COMM_LOST) or `DeviceError`.
+
+    - `start(sink)`: open/boot/configure the device (NMT, PDO mapping by SDO, a BMS's first request); from now
+      on the driver may call the sink at any time from the loop (event-driven PDOs, a BMS that talks alone).
+    - `cycle()`: called every `device.poll`: request/response exchanges (a BMS poll, SDO-polled values); may
+      do nothing for event-driven devices. Publishes through the sink.
+    - `command(segment, values)`: values keyed by `Point.key`, already range-checked (clamped or refused as
+      the map says) and with the segment's safe values when the deadman fired; returns the Result.
+    - `halt(reason)`: the protocol's own safe state now (quick stop, zero velocity), beyond safe values:
+      deadman expiry, shutdown, loss of the commanding side.
+    - `close()`: release everything (threads, notifiers, the port); `status()`: JSON-ready counters.
+    """
+
+    async def start(self, sink: Sink) -> None: ...
+
+    async def cycle(self) -> None: ...
+
+    async def command(self, segment: str, values: Mapping[str, Value]) -> Result: ...
+
+    async def halt(self, reason: str) -> None: ...
+
+    async def close(self) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
+class SampleBus(Protocol):
+    """A bus of non-register devices (one UART, one CAN interface), shared by the devices on it.
+
+    `open()` opens the port or interface (raises TransportError); `attach(device)` makes the device's
+    driver on this bus (no IO); `close()` releases the bus after every device is closed. `up` says whether
+    the bus is open now; `status()` gives its traffic counters.
+    """
+
+    @property
+    def up(self) -> bool: ...
+
+    async def open(self) -> None: ...
+
+    def attach(self, device: Device) -> SampleDriver: ...
+
+    async def close(self) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...

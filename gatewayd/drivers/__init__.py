@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 if TYPE_CHECKING:
     from gatewayd.model import Bus
-    from gatewayd.types import RegisterDriver
+    from gatewayd.types import RegisterDriver, SampleBus
 
 ENTRY_POINT_GROUP = "gatewayd.drivers"
 
@@ -31,6 +31,13 @@ BUILTIN: Mapping[str, tuple[str, str]] = {
 }
 
 DriverClass = Callable[[Any], "RegisterDriver"]
+
+# Buses of non-register devices: bus kind -> (module, class) of its SampleBus (gatewayd.types).
+SAMPLE_BUSES: Mapping[str, tuple[str, str]] = {
+    "serial": ("gatewayd.drivers.serial_line", "SerialLine"),
+    "canopen": ("gatewayd.drivers.canopen_bus", "CanopenNetwork"),
+    "can": ("gatewayd.drivers.can_dbc", "DbcBus"),
+}
 
 
 def kinds() -> tuple[str, ...]:
@@ -53,3 +60,11 @@ def load(kind: str) -> DriverClass:
 def create(bus: Bus) -> RegisterDriver:
     """A new, unconnected driver for this bus, of the class its `kind` names."""
     return load(bus.kind)(bus)
+
+
+def create_sample_bus(bus: Bus) -> SampleBus:
+    """A new, unopened SampleBus for a bus of non-register devices (serial, canopen, can)."""
+    if bus.kind not in SAMPLE_BUSES:
+        raise LookupError(f"no sample bus for kind {bus.kind!r} (available: {', '.join(SAMPLE_BUSES)})")
+    module, name = SAMPLE_BUSES[bus.kind]
+    return cast("SampleBus", getattr(importlib.import_module(module), name)(bus))
