@@ -50,12 +50,10 @@ class CommandTracker:
     def __init__(self, segment: Segment) -> None:
         self._segment = segment
         # Fields a writer commands; constants (`value:`) are device settings, never taken from the segment.
-        self._fields: tuple[Field, ...] = tuple(
-            f for f in segment.fields if f.target is not None and f.constant is None
-        )
-        self._constants = {
-            f.name: f.constant for f in segment.fields if f.target is not None and f.constant is not None
-        }
+        # A field reaches the device through a register (`to:`) or, on non-register devices, a driver's point.
+        writable = tuple(f for f in segment.fields if f.target is not None or f.point is not None)
+        self._fields: tuple[Field, ...] = tuple(f for f in writable if f.constant is None)
+        self._constants = {f.name: f.constant for f in writable if f.constant is not None}
         self._seen: dict[str, Value] = {}
         self._desired: dict[str, Value] = {}  # level values commanded in this run (for replay)
         self._seq: int | None = None

@@ -12,14 +12,18 @@ import structlog
 
 from gatewayd import drivers
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.model import Bus, Config, Device, Quality
+from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
 from gatewayd.runtime.device import DeviceTask
 from gatewayd.runtime.link import BusLink
-from gatewayd.types import RegisterDriver
+from gatewayd.runtime.sampled import SampleDeviceTask, SampleLink
+from gatewayd.types import RegisterDriver, SampleBus
 
 log = structlog.get_logger()
 
 DriverFactory = Callable[[Bus], RegisterDriver]
+SampleBusFactory = Callable[[Bus], SampleBus]
+Link = BusLink | SampleLink
+Task = DeviceTask | SampleDeviceTask
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,11 +39,17 @@ class ReloadReport:
 class Gateway:
     """Owns every bus link and device task of one map; the event loop is the only thread touching it."""
 
-    def __init__(self, config: Config, driver_factory: DriverFactory = drivers.create) -> None:
+    def __init__(
+        self,
+        config: Config,
+        driver_factory: DriverFactory = drivers.create,
+        sample_bus_factory: SampleBusFactory = drivers.create_sample_bus,
+    ) -> None:
         self.config = config
         self._factory = driver_factory
-        self._links: dict[str, BusLink] = {}
-        self._tasks: dict[str, DeviceTask] = {}
+        self._sample_factory = sample_bus_factory
+        self._links: dict[str, Link] = {}
+        self._tasks: dict[str, Task] = {}
         self._runners: dict[str, asyncio.Task[None]] = {}
         self.started_at = time.monotonic()
 
@@ -50,23 +60,33 @@ class Gateway:
         for device in self.config.devices:
             self._start_device(device, self.config)
 
-    def _link(self, bus: Bus) -> BusLink:
+    def _link(self, bus: Bus) -> Link:
         link = self._links.get(bus.name)
         if link is None or link.bus != bus:
-            link = BusLink(bus, self._factory(bus))
+            if bus.kind in REGISTER_BUS_KINDS:
+                link = BusLink(bus, self._factory(bus))
+            else:
+                link = SampleLink(bus, self._sample_factory(bus))
             self._links[bus.name] = link
         return link
 
-    def _start_device(self, device: Device, config: Config, old: DeviceTask | None = None) -> None:
+    def _start_device(self, device: Device, config: Config, old: Task | None = None) -> None:
         bus = config.bus(device.bus)
-        task = DeviceTask(device, self._link(bus), config.gateway.shm, bus.timeout)
-        if old is not None:
-            task.adopt(old)
+        link = self._link(bus)
+        task: Task
+        if isinstance(link, BusLink):
+            task = DeviceTask(device, link, config.gateway.shm, bus.timeout)
+            if isinstance(old, DeviceTask):
+                task.adopt(old)
+        else:
+            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout)
+            if isinstance(old, SampleDeviceTask):
+                task.adopt(old)
         task.open_segments()
         self._tasks[device.name] = task
         self._runners[device.name] = asyncio.create_task(self._supervise(task), name=f"device:{device.name}")
 
-    async def _supervise(self, task: DeviceTask) -> None:
+    async def _supervise(self, task: Task) -> None:
         """The device-task boundary: an unexpected error is logged, the device marked, the task restarted."""
         backoff = Backoff(1.0, 30.0)
         while True:
@@ -80,7 +100,7 @@ class Gateway:
                 task.state = Quality.DEVICE_ERROR
                 await asyncio.sleep(backoff.next_delay())
 
-    async def _halt(self, name: str) -> DeviceTask:
+    async def _halt(self, name: str) -> Task:
         """Let the device finish its cycle (never cut a request or a command in half), then take it out."""
         task = self._tasks.pop(name)
         runner = self._runners.pop(name)
@@ -93,7 +113,7 @@ class Gateway:
             await asyncio.gather(runner, return_exceptions=True)
         return task
 
-    async def _stop_device(self, name: str, *, safe: bool) -> DeviceTask:
+    async def _stop_device(self, name: str, *, safe: bool) -> Task:
         task = await self._halt(name)
         if safe:
             await task.stop()
@@ -174,9 +194,12 @@ class Gateway:
         return text
 
     @staticmethod
-    def _bus_status(link: BusLink) -> dict[str, Any]:
+    def _bus_status(link: Link) -> dict[str, Any]:
         entry: dict[str, Any] = {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
                                  "reconnects": link.stats.reconnects, "failures": link.stats.failures}
+        if isinstance(link, SampleLink):
+            entry["traffic"] = link.driver.status()
+            return entry
         traffic = getattr(link.driver, "stats", None)  # drivers that count their traffic (RTU, ...)
         if traffic is not None and hasattr(traffic, "as_json"):
             entry["traffic"] = traffic.as_json()

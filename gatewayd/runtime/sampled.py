@@ -1,0 +1,601 @@
+"""The task of a device that is not a register map: a serial BMS, CANopen drives, a raw-CAN charger.
+
+Its driver (a `SampleDriver`, gatewayd/types.py) knows only its protocol: it produces named values and takes
+named commands. This task owns the rest, exactly as `DeviceTask` does for register devices:
+
+- Segments: opened, checked every cycle (a peer may unlink or truncate them), reopened after failure.
+- device -> ROS: the driver calls `publish(values, stamp)` whenever it has a consistent set of values (a BMS
+  reply, a PDO, a SYNC cycle's snapshot); every to_ros field whose `Point.key` is among them is updated, and
+  each segment touched is packed and published at once, without waiting for the next poll. A segment whose
+  semaphore is busy is published from a flusher task, latest values winning.
+- Quality: GOOD on publish; STALE when a segment's newest sample outlives `stale_after` (checked by a watcher
+  that sleeps until the earliest moment a sample could turn stale); COMM_LOST after three misses in a row
+  (timeouts, bad frames), at once on a transport error or when the driver says so (heartbeat loss).
+- ROS -> device: command segments are looked at every cycle with the same `CommandTracker` rules as register
+  devices (writer sequence, once/level, deadman); values are range-checked here (gatewayd/codecs/limits.py),
+  one refused field refuses the whole command; on deadman expiry the safe values go out and `halt` is called.
+- Start: the bus is opened (shared by the devices on it, with backoff), the driver started (boot, PDO
+  configuration); after every (re)start, outputs are restored: constants, safe values, then the level commands
+  of this run unless the deadman fired.
+- Stop: at a cycle boundary; safe values, `halt("shutdown")`, `close()`, to_ros segments marked COMM_LOST.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import structlog
+
+from gatewayd.codecs import limits
+from gatewayd.drivers.backoff import Backoff
+from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
+from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
+from gatewayd.runtime.commands import CommandTracker
+from gatewayd.runtime.link import LinkDown, LinkStats
+from gatewayd.runtime.slots import DeviceStats, Slot, status_of
+from gatewayd.shm.layout import layout_of
+from gatewayd.shm.segment import Segment as ShmSegment
+from gatewayd.types import SampleBus, SampleDriver
+
+log = structlog.get_logger()
+
+REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
+MISSES_FOR_COMM_LOST = 3  # consecutive timeouts / bad frames before the device counts as lost
+PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
+
+
+def _wake(waker: asyncio.Future[None]) -> None:
+    if not waker.done():
+        waker.set_result(None)
+
+
+class SampleLink:
+    """One non-register bus (a UART, a CAN interface) shared by its devices: open on demand, back off, count."""
+
+    def __init__(self, bus: Bus, sample_bus: SampleBus) -> None:
+        self.bus = bus
+        self.driver = sample_bus
+        self.stats = LinkStats()
+        self.arbiter = None
+        self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
+        self._retry_at = 0.0
+        self._was_up = False
+        self._lock = asyncio.Lock()
+        self.last_error = f"bus {bus.name}: not open yet"
+
+    @property
+    def up(self) -> bool:
+        """Whether the bus is open now."""
+        return self.driver.up
+
+    async def ensure(self, *, force: bool = False) -> None:
+        """Open the bus if it is closed and the backoff allows (`force`: regardless); LinkDown otherwise."""
+        async with self._lock:  # two devices of one bus must not open it twice
+            if self.driver.up:
+                return
+            now = time.monotonic()
+            if now < self._retry_at and not force:
+                raise LinkDown(f"{self.last_error}; next attempt in {self._retry_at - now:.2f}s")
+            try:
+                await self.driver.open()
+            except TransportError as exc:
+                self._fail(str(exc))
+                raise LinkDown(str(exc)) from exc
+            self._backoff.reset()
+            self.stats.connects += 1
+            if self._was_up:
+                self.stats.reconnects += 1
+            self._was_up = True
+            log.info("bus open", bus=self.bus.name)
+
+    async def lost(self, reason: str) -> None:
+        """The bus failed under a device: close it and back off before opening it again."""
+        await self.driver.close()
+        self._fail(reason)
+
+    def _fail(self, reason: str) -> None:
+        self.last_error = reason
+        self.stats.failures += 1
+        self._retry_at = time.monotonic() + self._backoff.next_delay()
+
+    async def close(self) -> None:
+        """Close the bus for good (the daemon stops, or a reload dropped it)."""
+        await self.driver.close()
+
+
+class SampleDeviceTask:
+    """Owns one non-register device's segments, its driver's lifecycle and its command segments."""
+
+    def __init__(self, device: Device, link: SampleLink, shm: ShmSettings, timeout: float) -> None:
+        self.device = device
+        self.link = link
+        self.stats = DeviceStats()
+        self.state = Quality.NOT_YET
+        self._shm_settings = shm
+        self._timeout = device.timeout if device.timeout is not None else timeout
+        self._slots: list[Slot] = []
+        self._values: list[dict[str, Value]] = []
+        self._routes: dict[str, list[tuple[int, str]]] = {}
+        for index, segment in enumerate(device.segments):
+            layout = layout_of(segment)
+            tracker = CommandTracker(segment) if segment.direction is Direction.TO_DEVICE else None
+            self._slots.append(Slot(segment=segment, layout=layout, tracker=tracker))
+            self._values.append(layout.unpack(bytes(layout.size)))
+            if tracker is None:
+                for f in segment.fields:
+                    if f.point is not None:
+                        self._routes.setdefault(f.point.key, []).append((index, f.name))
+        # A healthy cycle: the driver's exchange, a command per command segment and a start, each one timeout.
+        writes = sum(1 for s in self._slots if s.tracker is not None)
+        self.cycle_budget = device.poll + self._timeout * (4 + 2 * writes)
+        self._driver: SampleDriver | None = None
+        self._started = False
+        self._restore = True
+        self._backoff = Backoff(link.bus.backoff_min, link.bus.backoff_max)
+        self._retry_at = 0.0
+        self._misses = 0
+        self._stop = asyncio.Event()
+        self._waker: asyncio.Future[None] | None = None
+        self._flushing: set[int] = set()
+        self._background: set[asyncio.Task[None]] = set()
+        self._pack_failed: set[int] = set()
+        self._last_start = 0.0
+        self.last_beat = time.monotonic()
+        self._log = log.bind(device=device.name)
+
+    @property
+    def slots(self) -> tuple[Slot, ...]:
+        """This device's segments with their state."""
+        return tuple(self._slots)
+
+    # -- segments -----------------------------------------------------------------------------------------
+
+    def open_segments(self) -> None:
+        """Create or attach every segment; one that fails is reported and retried, the rest carry on."""
+        for slot in self._slots:
+            if slot.shm is None:
+                self._open(slot)
+
+    def _open(self, slot: Slot) -> None:
+        handle = ShmSegment(slot.layout, slot.segment.direction, self._shm_settings)
+        try:
+            handle.open()
+        except SegmentError as exc:
+            if slot.error != str(exc):
+                self._log.error("segment failed", segment=slot.segment.name, error=str(exc))
+            slot.error, slot.failed_at = str(exc), time.monotonic()
+            return
+        if slot.error is not None:
+            self._log.info("segment recovered", segment=slot.segment.name)
+        slot.shm, slot.error = handle, None
+
+    def _lose(self, slot: Slot, exc: SegmentError) -> None:
+        self._log.error("segment lost", segment=slot.segment.name, error=str(exc))
+        if slot.shm is not None:
+            slot.shm.close()
+        slot.shm, slot.error, slot.failed_at = None, str(exc), time.monotonic()
+
+    async def _guard(self, slot: Slot, op: Any) -> Any:
+        try:
+            return await op
+        except SegmentError as exc:
+            self._lose(slot, exc)
+            return None
+
+    def adopt(self, old: SampleDeviceTask) -> None:
+        """Take over the open segments (same layout) and, on the same bus, the command state of the task this
+        one replaces on a reload; the driver itself starts afresh (its settings may have changed)."""
+        same_link = old.link is self.link
+        by_name = {s.segment.name: s for s in old._slots}
+        for slot in self._slots:
+            prev = by_name.get(slot.segment.name)
+            if prev is not None and prev.shm is not None and prev.layout == slot.layout:
+                slot.shm, prev.shm = prev.shm, None
+            if same_link and slot.tracker is not None and prev is not None and prev.segment == slot.segment:
+                slot.tracker, slot.result = prev.tracker, prev.result
+
+    async def _maintain(self) -> None:
+        now = time.monotonic()
+        for slot in self._slots:
+            if slot.shm is None and now - slot.failed_at >= REOPEN_AFTER:
+                self._open(slot)
+            if slot.shm is None:
+                continue
+            try:
+                if slot.shm.check():
+                    self._log.warning("segment re-created", segment=slot.segment.name)
+                    if slot.tracker is not None:
+                        slot.tracker.rebaseline()
+                if slot.tracker is not None and slot.shm.created:
+                    seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}
+                    await slot.shm.seed(slot.layout.pack(seed))
+            except SegmentError as exc:
+                self._lose(slot, exc)
+
+    # -- the Sink: what the driver calls, on the loop ----------------------------------------------------------
+
+    def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
+        """Update every to_ros field fed by these keys and publish each segment touched, now."""
+        touched: list[int] = []
+        routes = self._routes
+        for key, value in values.items():
+            route = routes.get(key)
+            if route is None:
+                continue
+            for index, name in route:
+                self._values[index][name] = value
+                if index not in touched:
+                    touched.append(index)
+        if not touched:
+            return
+        stamp_ns = time.time_ns() if stamp is None else int(stamp * 1e9)
+        now = time.monotonic()
+        for index in touched:
+            self._emit(index, stamp_ns, now)
+        self._misses = 0
+        if self.state is not Quality.GOOD:
+            if self.state in (Quality.COMM_LOST, Quality.DEVICE_ERROR):
+                self._log.info("device back", was=self.state.name)
+                self._restore = True
+            self.state = Quality.GOOD
+
+    def _emit(self, index: int, stamp_ns: int, now: float) -> None:
+        slot = self._slots[index]
+        if slot.shm is None:
+            return
+        try:
+            data = slot.layout.pack(self._values[index])
+        except PACK_ERRORS as exc:
+            if index not in self._pack_failed:
+                self._pack_failed.add(index)
+                self._log.error("device value does not fit the segment", segment=slot.segment.name, error=str(exc))
+            self.stats.device_errors += 1
+            return
+        self._pack_failed.discard(index)
+        try:
+            if not slot.shm.try_publish(data, Quality.GOOD, stamp_ns):
+                self._flush_later(index, stamp_ns)
+        except SegmentError as exc:
+            self._lose(slot, exc)
+            return
+        slot.quality, slot.last_good, slot.written = Quality.GOOD, now, True
+
+    def _flush_later(self, index: int, stamp_ns: int) -> None:
+        """The semaphore is busy (a reader holds it): publish from a task, with the latest values then."""
+        if index in self._flushing:
+            return
+        self._flushing.add(index)
+
+        async def flush() -> None:
+            try:
+                slot = self._slots[index]
+                if slot.shm is not None:
+                    await self._guard(slot, slot.shm.publish(slot.layout.pack(self._values[index]), Quality.GOOD,
+                                                              stamp_ns))
+            finally:
+                self._flushing.discard(index)
+
+        self._spawn(flush())
+
+    def lost(self, quality: Quality, reason: str) -> None:
+        """The driver says the device is gone (COMM_LOST) or in error (DEVICE_ERROR)."""
+        self._spawn(self._failed(quality, reason))
+
+    def _spawn(self, work: Any) -> None:
+        task = asyncio.get_running_loop().create_task(work)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _failed(self, quality: Quality, reason: str) -> None:
+        if self.state is not quality:
+            self._log.error("device failed", quality=quality.name, error=reason)
+            self._restore = True
+        self.state = quality
+        self.stats.last_error = reason
+        for slot in self._slots:
+            if slot.segment.direction is Direction.TO_ROS and slot.shm is not None:
+                slot.quality = quality
+                await self._guard(slot, slot.shm.set_quality(quality))
+
+    # -- the loop -----------------------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Finish the current cycle, then return from run()."""
+        self._stop.set()
+        if self._waker is not None:
+            _wake(self._waker)
+
+    async def run(self) -> None:
+        """Cycle at `device.poll` on a fixed grid; a watcher marks samples STALE in between."""
+        loop = asyncio.get_running_loop()
+        period = self.device.poll
+        due = loop.time()
+        with structlog.contextvars.bound_contextvars(device=self.device.name):
+            watcher = asyncio.create_task(self._watch_freshness(), name=f"fresh:{self.device.name}")
+            try:
+                while not self._stop.is_set():
+                    await self.cycle()
+                    due += period
+                    now = loop.time()
+                    if due <= now:
+                        missed = math.floor((now - due) / period) + 1
+                        self.stats.overruns += missed
+                        due += missed * period
+                    await self._sleep(loop, due - now)
+            finally:
+                watcher.cancel()
+
+    async def _sleep(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
+        waker: asyncio.Future[None] = loop.create_future()
+        self._waker = waker
+        timer = loop.call_later(delay, _wake, waker)
+        try:
+            await waker
+        finally:
+            timer.cancel()
+            self._waker = None
+
+    async def cycle(self) -> None:
+        """One cycle: segments checked, driver started if needed, outputs restored if due, the driver's
+        exchange, command segments looked at, untouched segments heartbeaten."""
+        start = time.monotonic()
+        if self._last_start:
+            self.stats.period_ms = (start - self._last_start) * 1000
+        self._last_start = start
+        await self._maintain()
+        online = await self._ensure_started()
+        if online and self._restore:
+            await self._exchange(self._restore_outputs())
+        if self._started:
+            await self._exchange(self._driver_cycle())
+        await self._commands(online=self._started and self.state is not Quality.COMM_LOST)
+        await self._touch()
+        self.stats.polls += 1
+        self.stats.latency_ms = (time.monotonic() - start) * 1000
+        self.last_beat = time.monotonic()
+
+    async def _ensure_started(self) -> bool:
+        if self._started:
+            return True
+        now = time.monotonic()
+        if now < self._retry_at:
+            return False
+        try:
+            await self.link.ensure()
+            if self._driver is None:
+                self._driver = self.link.driver.attach(self.device)
+            async with asyncio.timeout(self.cycle_budget):
+                await self._driver.start(self)
+        except (GatewayError, TimeoutError) as exc:
+            reason = str(exc) or "start timed out"
+            self.stats.errors += 1
+            await self._failed(Quality.COMM_LOST, reason)
+            self._retry_at = now + self._backoff.next_delay()
+            if self._driver is not None and not isinstance(exc, LinkDown):
+                await self._close_driver()
+            return False
+        self._backoff.reset()
+        self._started = True
+        self._restore = True
+        self._log.info("device started")
+        return True
+
+    async def _driver_cycle(self) -> None:
+        assert self._driver is not None
+        async with asyncio.timeout(self.cycle_budget):
+            await self._driver.cycle()
+
+    async def _exchange(self, work: Any) -> None:
+        """Run a driver exchange; sort what goes wrong into misses, losses and device errors."""
+        try:
+            await work
+        except (DeviceTimeout, TimeoutError) as exc:  # FrameError is a DeviceTimeout: a miss too
+            self.stats.timeouts += 1
+            self.stats.errors += 1
+            self._misses += 1
+            self.stats.last_error = str(exc) or "timed out"
+            if self._misses >= MISSES_FOR_COMM_LOST:
+                await self._failed(Quality.COMM_LOST, self.stats.last_error)
+        except TransportError as exc:
+            self.stats.errors += 1
+            await self._drop(str(exc))
+        except DeviceError as exc:
+            self.stats.errors += 1
+            self.stats.device_errors += 1
+            await self._failed(Quality.DEVICE_ERROR, str(exc))
+
+    async def _drop(self, reason: str) -> None:
+        """The device's transport failed: COMM_LOST, driver closed, started again with backoff."""
+        await self._failed(Quality.COMM_LOST, reason)
+        await self._close_driver()
+        if not self.link.up:  # the bus itself failed (port gone, interface down): reopen it with backoff
+            await self.link.lost(reason)
+        self._retry_at = time.monotonic() + self._backoff.next_delay()
+
+    async def _close_driver(self) -> None:
+        driver, self._driver, self._started = self._driver, None, False
+        if driver is not None:
+            try:
+                await driver.close()
+            except GatewayError as exc:
+                self._log.warning("driver close failed", error=str(exc))
+
+    async def _touch(self) -> None:
+        await self._mark_stale(time.monotonic())
+        for slot in self._slots:
+            written, slot.written = slot.written, False
+            if slot.shm is None:
+                continue
+            if slot.tracker is not None and slot.quality is not self.state:
+                slot.quality = self.state
+                await self._guard(slot, slot.shm.set_quality(self.state))
+            elif not written:
+                await self._guard(slot, slot.shm.heartbeat())
+
+    async def _watch_freshness(self) -> None:
+        limits_by_name = {s.name: self.device.stale_after(s) for s in self.device.segments
+                          if s.direction is Direction.TO_ROS}
+        if not limits_by_name:
+            return
+        shortest = min(limits_by_name.values())
+        while True:
+            now = time.monotonic()
+            due = [slot.last_good + limits_by_name[slot.segment.name] for slot in self._slots
+                   if slot.quality is Quality.GOOD and slot.segment.name in limits_by_name]
+            await asyncio.sleep(max(0.005, min(due) - now + 0.001) if due else shortest)
+            await self._mark_stale(time.monotonic())
+
+    async def _mark_stale(self, now: float) -> None:
+        for slot in self._slots:
+            if (
+                slot.shm is not None
+                and slot.segment.direction is Direction.TO_ROS
+                and slot.quality is Quality.GOOD
+                and now - slot.last_good > self.device.stale_after(slot.segment)
+            ):
+                slot.quality = Quality.STALE
+                await self._guard(slot, slot.shm.set_quality(Quality.STALE))
+
+    # -- ROS -> device ------------------------------------------------------------------------------------
+
+    async def _restore_outputs(self) -> None:
+        """After a (re)start: constants, safe values, then this run's level commands unless the deadman fired."""
+        now = time.monotonic()
+        for slot in self._slots:
+            if slot.tracker is None:
+                continue
+            slot.tracker.expire(now)
+            for values in (slot.tracker.constants(), slot.tracker.safe_values(), slot.tracker.replay_values()):
+                if values:
+                    await self._write(slot, values)
+        self._restore = False
+
+    async def _commands(self, *, online: bool) -> None:
+        now = time.monotonic()
+        for slot in self._slots:
+            if slot.tracker is None or slot.shm is None:
+                continue
+            snap = await self._guard(slot, slot.shm.read())
+            if snap is None:
+                continue
+            decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
+            if decision.fired:
+                self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
+                if online:
+                    await self._exchange(self._deadman(slot, decision.writes))
+                continue
+            if not decision.writes and not decision.seq_advanced:
+                continue
+            if not online:
+                if decision.writes:
+                    self._log.warning("command not delivered: device unreachable", segment=slot.segment.name,
+                                      fields=sorted(decision.writes))
+                slot.result = Result.DEVICE_ERROR
+            elif decision.writes:
+                slot.result = Result.DEVICE_ERROR
+                await self._exchange(self._command(slot, decision.writes))
+            else:
+                slot.result = Result.APPLIED
+            quality = Quality.GOOD if online else Quality.COMM_LOST
+            await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
+            slot.written = True
+
+    async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
+        slot.result = await self._write(slot, values, atomic=True)
+
+    async def _deadman(self, slot: Slot, safe: Mapping[str, Value]) -> None:
+        assert slot.tracker is not None and self._driver is not None
+        if safe:
+            await self._write(slot, safe)
+            slot.tracker.applied_safe(safe)
+        await self._driver.halt(f"deadman of {slot.segment.name} fired")
+
+    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
+        """Range-check, then hand the values (by point key) to the driver; the worst outcome.
+
+        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is sent."""
+        assert slot.tracker is not None
+        keyed: dict[str, Value] = {}
+        worst = Result.APPLIED
+        refused: list[str] = []
+        for name, value in values.items():
+            field = slot.segment.field(name)
+            if field.point is None:
+                continue
+            checked = limits.check(field, value)
+            if checked.result is Result.REFUSED or checked.value is None:
+                refused.append(name)
+                self._log.warning("command refused", segment=slot.segment.name, field=name, reason=checked.reason)
+            else:
+                if checked.result is Result.CLAMPED:
+                    self.stats.clamped += 1
+                keyed[field.point.key] = checked.value
+            worst = max(worst, checked.result)
+        if refused:
+            self.stats.refused += 1
+            for name in values if atomic else refused:
+                slot.tracker.forget(name)
+            if atomic:
+                self._log.warning("command refused whole: nothing sent", segment=slot.segment.name,
+                                  refused=refused)
+                return Result.REFUSED
+        if not keyed:
+            return worst
+        if self._driver is None:
+            return Result.DEVICE_ERROR
+        try:
+            result = await self._driver.command(slot.segment.name, keyed)
+        except DeviceError as exc:
+            self.stats.device_errors += 1
+            self._log.error("command failed", segment=slot.segment.name, error=str(exc))
+            return Result.DEVICE_ERROR
+        self.stats.commands += 1
+        return max(worst, result)
+
+    # -- stop ---------------------------------------------------------------------------------------------
+
+    async def stop(self) -> None:
+        """Safe values, the protocol's halt, driver closed; to_ros segments COMM_LOST; segments closed.
+
+        Called after run() returned at a cycle boundary. A failure is logged at ERROR: the device then keeps
+        its last command (a CANopen drive still stops by itself when gatewayd's heartbeat ends)."""
+        if self._started and self._driver is not None:
+            try:
+                async with asyncio.timeout(self._timeout * (2 + len(self._slots))):
+                    for slot in self._slots:
+                        if slot.tracker is not None and slot.tracker.safe_values():
+                            await self._write(slot, slot.tracker.safe_values())
+                    await self._driver.halt("gatewayd stopping")
+                self._log.info("device halted")
+            except (GatewayError, TimeoutError) as exc:
+                self._log.error("SAFE STOP NOT CONFIRMED at stop: the device keeps its last command",
+                                error=str(exc) or "timed out")
+        await self._close_driver()
+        for task in list(self._background):
+            task.cancel()
+        for slot in self._slots:
+            if slot.shm is not None:
+                if slot.segment.direction is Direction.TO_ROS:
+                    await self._guard(slot, slot.shm.set_quality(Quality.COMM_LOST))
+                if slot.shm is not None:
+                    slot.shm.close()
+                slot.shm = None
+
+    def close_segments(self) -> None:
+        """Close (never unlink) segments without touching the device (a reload replaces us)."""
+        for slot in self._slots:
+            if slot.shm is not None:
+                slot.shm.close()
+                slot.shm = None
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-ready picture of this device for the control socket, with the driver's own counters."""
+        entry = status_of(self.device, self.state, self.stats, self._slots, self.link.stats.reconnects)
+        if self._driver is not None:
+            entry["driver"] = self._driver.status()
+        return entry
