@@ -385,6 +385,7 @@ class Segment:
     stale_after: float | None = None
     ros: RosMapping | None = None
     cycle: float | None = None  # to_device on a cyclic bus (raw CAN): resend the command this often
+    remote_write: bool = False  # to_device: may be written over the network (zenoh), not only on this board
 
     def field(self, name: str) -> Field:
         for f in self.fields:
@@ -616,6 +617,31 @@ class GatewaySettings:
 
 
 @dataclass(frozen=True, slots=True)
+class Ros2Settings:
+    """How gatewayd appears to ROS 2 nodes on rmw_zenoh: domain, node name and namespace, the distro whose
+    type hashes it uses, and the attachment format of that rmw_zenoh release (compact 33 B or keyed)."""
+
+    domain_id: int = 0
+    node: str = "gatewayd"
+    namespace: str = "/"
+    distro: str = "jazzy"
+    attachment: str = "compact"
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohSettings:
+    """The map's `zenoh:` section: off unless present. `config` is an optional zenoh JSON5 config file (TLS,
+    access control) merged under these keys; `robot` names this robot in `gatewayd/<robot>/...` keys."""
+
+    mode: str = "client"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = ()
+    ros2: Ros2Settings | None = Ros2Settings()
+    robot: str | None = None
+    config: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """A whole, validated device map."""
 
@@ -624,6 +650,7 @@ class Config:
     buses: tuple[Bus, ...]
     devices: tuple[Device, ...]
     types: tuple[StructType, ...] = ()
+    zenoh: ZenohSettings | None = None
 
     def bus(self, name: str) -> Bus:
         for b in self.buses:

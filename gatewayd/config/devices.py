@@ -14,6 +14,7 @@ from gatewayd.config.reading import (
     Report,
     as_map,
     check_keys,
+    get_bool,
     get_choice,
     get_duration,
     get_int,
@@ -31,14 +32,17 @@ SETTING_KEYS = ("poll", "write_fc", "max_gap", "timeout")  # what a profile may 
 PROFILE_ONLY = {
     key: f"'{key}' applies to devices with a profile: (docs/profiles.md)" for key in ("base", "prefix", "overrides")
 }
-SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after", "ros")
+SEGMENT_KEYS = ("direction", "fields", "deadman", "stale_after", "ros", "remote_write")
 FAST_POLL = 0.010
 DEFAULT_POLL = 1.0
 DEFAULT_UNIT_ID = 1
 DEFAULT_MAX_GAP = 8
 MAX_SERIAL_UNIT = 247
 
-ONLY_TO_DEVICE = {"deadman": "'deadman' guards commands, so it applies to to_device segments only"}
+ONLY_TO_DEVICE = {
+    "deadman": "'deadman' guards commands, so it applies to to_device segments only",
+    "remote_write": "'remote_write' lets the network write commands, so it applies to to_device segments only",
+}
 ONLY_TO_ROS = {
     "stale_after": "'stale_after' ages samples read from the device, so it applies to to_ros segments only"
 }
@@ -214,9 +218,10 @@ def parse_segment(
     if direction is Direction.TO_DEVICE and fields is not None:
         _command_warnings(report, mapping, path, deadman, fields)
     ros = parse_ros(report, mapping, path, fields)
+    remote_write = direction is Direction.TO_DEVICE and bool(get_bool(report, mapping, "remote_write", path))
     if direction is None or fields is None:
         return None
-    return Segment(name, direction, fields, deadman, stale_after, ros)
+    return Segment(name, direction, fields, deadman, stale_after, ros, remote_write=remote_write)
 
 
 def _fields(

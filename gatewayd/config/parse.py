@@ -25,12 +25,13 @@ from gatewayd.config.reading import (
 )
 from gatewayd.config.structs import StructTable
 from gatewayd.config.yamlmarks import MapNode, ScalarNode, compose
+from gatewayd.config.zenoh import parse_zenoh
 from gatewayd.errors import Problem
 from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, ShmSettings
 
 __all__ = ["BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS", "parse_map"]
 
-TOP_KEYS = ("gateway", "types", "buses", "devices")
+TOP_KEYS = ("gateway", "types", "buses", "devices", "zenoh")
 EXTENSION_PREFIX = "x-"  # top-level keys the parser ignores: a place for YAML anchors (`x-defaults: &d`)
 GATEWAY_KEYS = ("shm", "control_socket")
 SHM_KEYS = ("mode", "group", "lock_timeout")
@@ -65,11 +66,12 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     context = Context(Path(file).parent, structs.view(""), sites, buses.kinds)
     devices = _devices(report, devices_node, structs, sites, profiles, context)
     types = structs.all()
+    zenoh = parse_zenoh(report, top)
     check_all(report, sites, structs)
     check_bus_load(report, buses.buses, buses.nodes, devices)
     if report.has_errors:
         return None, report.in_file_order()
-    return Config(Path(file), gateway, buses.buses, devices, types), report.in_file_order()
+    return Config(Path(file), gateway, buses.buses, devices, types, zenoh), report.in_file_order()
 
 
 def _gateway(report: Report, top: MapNode) -> GatewaySettings:
