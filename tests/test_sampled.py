@@ -148,9 +148,9 @@ async def rig() -> AsyncIterator[Callable[..., Awaitable[tuple[Gateway, Loopback
         buses.append(LoopbackBus(bus))
         return buses[-1]
 
-    async def start(**kw: Any) -> tuple[Gateway, LoopbackBus, Config]:
+    async def start(observer: Any = None, **kw: Any) -> tuple[Gateway, LoopbackBus, Config]:
         config = _config(f"t_smp{os.getpid()}_{len(made)}", **kw)
-        gateway = Gateway(config, sample_bus_factory=factory)
+        gateway = Gateway(config, sample_bus_factory=factory, observer=observer)
         await gateway.start()
         made.append((gateway, config))
         return gateway, buses[-1] if buses else await _first(buses), config
@@ -292,3 +292,17 @@ async def test_a_device_that_never_boots_is_comm_lost_and_retried(rig: Any) -> N
     assert gateway.alive()  # the daemon carries on
     bus.refuse_start = False
     await _until(lambda: _quality(config) is Quality.GOOD)
+
+
+async def test_the_observer_sees_every_update_and_quality_change(rig: Any) -> None:
+    """What a publisher beyond shm (zenoh) hooks into: every to_ros sample and quality change, on the loop."""
+    seen: list[tuple[str, int, Quality, bytes]] = []
+    _, bus, config = await rig(observer=lambda seg: seen.append((seg.name, seg.seq, seg.quality, seg.data)))
+    state = config.devices[0].segments[0]
+    await _until(lambda: any(q is Quality.GOOD for _, _, q, _ in seen))
+    bus.silent = True
+    await _until(lambda: seen[-1][2] is Quality.COMM_LOST)
+    assert {name for name, _, _, _ in seen} == {state.name}  # never the command segment
+    good = [(seq, data) for _, seq, q, data in seen if q is Quality.GOOD]
+    assert [seq for seq, _ in good] == sorted(seq for seq, _ in good)
+    assert layout_of(state).unpack(good[-1][1]) == _state(config)[0]

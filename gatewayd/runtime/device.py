@@ -15,7 +15,7 @@ import asyncio
 import math
 import struct
 import time
-from collections.abc import Awaitable, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any
 
 import structlog
@@ -28,6 +28,8 @@ from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.runtime.outputs import Outputs
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.segment import Segment as ShmSegment
+
+Observer = Callable[[ShmSegment], None]
 
 log = structlog.get_logger()
 
@@ -44,8 +46,10 @@ MISSES_FOR_COMM_LOST = 3  # consecutive unanswered (or corrupt) requests before 
 class DeviceTask:
     """Owns one device's segments and runs its poll loop at a fixed period without drift."""
 
-    def __init__(self, device: Device, link: BusLink, shm: ShmSettings, timeout: float) -> None:
+    def __init__(self, device: Device, link: BusLink, shm: ShmSettings, timeout: float,
+                 observer: Observer | None = None) -> None:
         self.device = device
+        self.observer = observer  # told of every to_ros update (gatewayd.shm.segment.Segment.observer)
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
@@ -89,6 +93,7 @@ class DeviceTask:
 
     def _open(self, slot: Slot) -> None:
         handle = ShmSegment(slot.layout, slot.segment.direction, self._shm_settings)
+        handle.observer = self.observer
         try:
             handle.open()
         except SegmentError as exc:

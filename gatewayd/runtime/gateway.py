@@ -13,7 +13,7 @@ import structlog
 from gatewayd import drivers
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
-from gatewayd.runtime.device import DeviceTask
+from gatewayd.runtime.device import DeviceTask, Observer
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.sampled import SampleDeviceTask, SampleLink
 from gatewayd.types import RegisterDriver, SampleBus
@@ -44,8 +44,10 @@ class Gateway:
         config: Config,
         driver_factory: DriverFactory = drivers.create,
         sample_bus_factory: SampleBusFactory = drivers.create_sample_bus,
+        observer: Observer | None = None,
     ) -> None:
         self.config = config
+        self._observer = observer  # told of every to_ros update of every segment (the zenoh publisher)
         self._factory = driver_factory
         self._sample_factory = sample_bus_factory
         self._links: dict[str, Link] = {}
@@ -75,11 +77,11 @@ class Gateway:
         link = self._link(bus)
         task: Task
         if isinstance(link, BusLink):
-            task = DeviceTask(device, link, config.gateway.shm, bus.timeout)
+            task = DeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer)
             if isinstance(old, DeviceTask):
                 task.adopt(old)
         else:
-            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout)
+            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer)
             if isinstance(old, SampleDeviceTask):
                 task.adopt(old)
         task.open_segments()

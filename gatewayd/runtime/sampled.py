@@ -36,6 +36,7 @@ from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
 from gatewayd.runtime.commands import CommandTracker
+from gatewayd.runtime.device import Observer
 from gatewayd.runtime.link import LinkDown, LinkStats
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
@@ -111,8 +112,10 @@ class SampleLink:
 class SampleDeviceTask:
     """Owns one non-register device's segments, its driver's lifecycle and its command segments."""
 
-    def __init__(self, device: Device, link: SampleLink, shm: ShmSettings, timeout: float) -> None:
+    def __init__(self, device: Device, link: SampleLink, shm: ShmSettings, timeout: float,
+                 observer: Observer | None = None) -> None:
         self.device = device
+        self.observer = observer  # told of every to_ros update (gatewayd.shm.segment.Segment.observer)
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
@@ -163,6 +166,7 @@ class SampleDeviceTask:
 
     def _open(self, slot: Slot) -> None:
         handle = ShmSegment(slot.layout, slot.segment.direction, self._shm_settings)
+        handle.observer = self.observer
         try:
             handle.open()
         except SegmentError as exc:

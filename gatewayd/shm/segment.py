@@ -94,6 +94,9 @@ class Segment:
         self._restore_data = False
         self._restore_writer = False
         self._restore_daemon = False
+        # Called (on the loop, after the semaphore is posted) whenever a to_ros sample or the quality changes:
+        # how a publisher beyond shm (zenoh) learns of updates. It must only note the segment and return.
+        self.observer: Callable[[Segment], None] | None = None
 
     @property
     def name(self) -> str:
@@ -115,6 +118,21 @@ class Segment:
     def seq(self) -> int:
         """The daemon's sequence number as last written to the sidecar."""
         return self._seq
+
+    @property
+    def data(self) -> bytes:
+        """The struct's bytes as the daemon last wrote (to_ros) or read (to_device) them."""
+        return self._data
+
+    @property
+    def quality(self) -> Quality:
+        """The quality as last written to the sidecar."""
+        return self._quality
+
+    @property
+    def stamp_ns(self) -> int:
+        """The wall-clock time (ns) of the current sample: its source time where the device gave one."""
+        return self._update_wall
 
     # -----------------------------------------------------------------------------------------------------------
     # opening
@@ -204,6 +222,8 @@ class Segment:
             sem.release()
         if overposts:
             self._note(Held(sem, overposts))
+        if self.observer is not None:
+            self.observer(self)
         return True
 
     async def publish(self, data: bytes, quality: Quality, stamp_ns: int | None = None) -> None:
@@ -213,6 +233,8 @@ class Segment:
         """
         if not self.try_publish(data, quality, stamp_ns):
             await self._locked(lambda: self._publish_locked(data, quality, stamp_ns))
+            if self.observer is not None:
+                self.observer(self)
 
     async def set_quality(self, quality: Quality) -> None:
         """Change quality (and heartbeat) without touching the data or the sequence."""
@@ -222,6 +244,8 @@ class Segment:
             self._write_daemon()
 
         await self._locked(write)
+        if self.observer is not None and self._direction is Direction.TO_ROS:
+            self.observer(self)
 
     async def read(self) -> Snapshot:
         """to_device: the struct's bytes and the writer sequence, under the semaphore."""
