@@ -1,4 +1,4 @@
-"""`gatewayctl`: the technician's tool — validate, header, dump, status, write, clean, doctor, profiles.
+"""`gatewayctl`: the technician's tool — validate, header, codegen, dump, status, write, clean, doctor, profiles.
 
 Each command is a function `(args) -> int` so tests run them in-process. `dump`, `write` and `clean` use the
 segments directly and work while the daemon is hung or down; only `status` needs the control socket.
@@ -101,6 +101,34 @@ def cmd_header(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_codegen(args: argparse.Namespace) -> int:
+    """Generate the ROS 1 or ROS 2 package, or the PLCopen XML for CODESYS, of a map's segments."""
+    config = _load(args, args.file)
+    try:
+        if args.target == "plcopen":
+            from gatewayd.codegen.plcopen import render_plcopen
+
+            xml = render_plcopen(config)
+            if args.output:
+                Path(args.output).write_bytes(xml)
+            else:
+                sys.stdout.buffer.write(xml)
+            return 0
+        if not args.output:
+            print(f"gatewayctl: codegen {args.target} needs -o DIR (a workspace's src/ folder)", file=sys.stderr)
+            return EX_USAGE
+        if args.target == "ros1":
+            from gatewayd.codegen.ros1 import render_ros1 as render
+        else:
+            from gatewayd.codegen.ros2 import render_ros2 as render
+        written = render(config, Path(args.output), args.package)
+    except ValueError as exc:
+        print(f"gatewayctl: codegen {args.target}: {exc}", file=sys.stderr)
+        return EX_CONFIG
+    print(f"wrote {len(written)} file(s) under {args.output}")
+    return 0
+
+
 def cmd_dump(args: argparse.Namespace) -> int:
     """Show a device's segments: fields with values and units, quality, age, sequence."""
     config = _load(args)
@@ -170,6 +198,11 @@ def parser() -> argparse.ArgumentParser:
     sp = add("header", cmd_header, "C header of the segment structs")
     sp.add_argument("file", nargs="?")
     sp.add_argument("-o", "--output")
+    sp = add("codegen", cmd_codegen, "generate the ROS 1 / ROS 2 package or PLCopen XML of a map's segments")
+    sp.add_argument("target", choices=["ros1", "ros2", "plcopen"])
+    sp.add_argument("file", nargs="?")
+    sp.add_argument("-o", "--output", help="ros1/ros2: the folder (a workspace's src/); plcopen: the .xml file")
+    sp.add_argument("--package", help="ros1/ros2: package name (default gatewayd_<map file stem>)")
     sp = add("dump", cmd_dump, "a device's segments, read directly from shared memory")
     sp.add_argument("device")
     sp.add_argument("--json", action="store_true")

@@ -153,6 +153,26 @@ class SegmentClient:
             )
         return held
 
+    def replaced(self) -> bool:
+        """True when the name now holds another data object or sidecar than the ones open (or none, or a new sidecar).
+
+        gatewayd re-creates a segment a peer unlinked (and a restarted robin_bridge creates a fresh one): a
+        long-running reader must then re-attach, or it keeps reading an object nobody writes any more.
+        """
+        meta_path = str(shm_path(sidecar.name_of(self._name)))
+        pairs = [(self._data, str(shm_path(self._name)))]
+        if self._meta is not None:
+            pairs.append((self._meta, meta_path))
+        elif os.path.exists(meta_path):
+            return True  # opened before gatewayd made its sidecar
+        try:
+            for shm, path in pairs:
+                if os.stat(path).st_ino != os.fstat(shm.fd).st_ino:
+                    return True
+        except OSError:
+            return True
+        return False
+
     def close(self) -> None:
         """Release the descriptors and the semaphore handle; unlinks nothing. Idempotent."""
         if self._closed:

@@ -1,0 +1,321 @@
+"""`gatewayctl codegen ros1 MAP -o DIR`: a self-contained catkin package bridging a map's segments to ROS 1.
+
+    render_ros1(config, out_dir, package=None) -> list[Path]     # writes DIR/<package>/... (DIR: a workspace's src/)
+    files_ros1(config, package) -> dict[str, str]                # relative path -> text
+    default_package(config) -> "gatewayd_<map file stem>"        # the same name `codegen ros2` uses
+
+The package: `msg/*.msg` (generated types, gatewayd.ros.genmsg), `include/<pkg>/structs.h` (gatewayctl header)
+and `gatewayd_meta.h` (the sidecar), a small C++ segment library of its own (no robin_bridge, byte-compatible
+with it), `src/bridge_node.cpp` with a publisher per to_ros segment and a subscriber per to_device segment and
+the conversions between structs and messages as the map's `ros:` mappings say (gatewayd.ros.mapping),
+`CMakeLists.txt`, `package.xml`, `launch/bridge.launch`. The same map gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+
+from gatewayd.codegen.header import macro_prefix, render_header
+from gatewayd.model import Array, Config, CType, Direction, Prim, Scalar, Segment, String, StructType, Time
+from gatewayd.ros import msgdefs
+from gatewayd.ros.genmsg import generated_types
+from gatewayd.ros.mapping import Assignment, Resolved, resolve, ros_base
+from gatewayd.ros.msgdefs import ROS1, MsgField
+
+_PACKAGE = re.compile(r"[a-z][a-z0-9_]*\Z")
+_STATIC = ("shm_segment.h", "bridge.h", "convert.h")
+
+
+def default_package(config: Config) -> str:
+    """`gatewayd_<stem>` of the map's file name (lower case, other characters `_`), as `codegen ros2` names it."""
+    stem = re.sub(r"[^a-z0-9]+", "_", config.path.stem.lower()).strip("_")
+    return f"gatewayd_{stem}" if stem else "gatewayd_bridge"
+
+
+def render_ros1(config: Config, out_dir: Path, package: str | None = None) -> list[Path]:
+    """Write the package under `out_dir/<package>`; the paths written, sorted. ValueError on a wrong mapping."""
+    package = package or default_package(config)
+    written = []
+    for rel, text in files_ros1(config, package).items():
+        path = out_dir / package / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not path.exists() or path.read_text() != text:  # unchanged files keep their mtime: no rebuild
+            path.write_text(text)
+        written.append(path)
+    return written
+
+
+def files_ros1(config: Config, package: str) -> dict[str, str]:
+    """Every file of the package by relative path, in sorted order."""
+    if not _PACKAGE.match(package):
+        raise ValueError(f"package name {package!r}: catkin wants lower case letters, digits and _, a letter first")
+    resolved = [(s, resolve(d, s, package, ROS1)) for d, s in config.segments()]
+    _check_topics(resolved)
+    messages = generated_types(config, package, ROS1)
+    files = {f"msg/{name}.msg": text for name, text in messages.items()}
+    files[f"include/{package}/structs.h"] = render_header(config)
+    files[f"include/{package}/gatewayd_meta.h"] = _shipped_meta()
+    for name in _STATIC:
+        files[f"include/{package}/{name}"] = _template(name, package)
+    files["src/shm_segment.cpp"] = _template("shm_segment.cpp", package)
+    files["src/bridge_node.cpp"] = _node(config, package, resolved)
+    deps = _msg_packages(resolved, package)
+    files["CMakeLists.txt"] = _cmake(package, sorted(messages), deps)
+    files["package.xml"] = _package_xml(config, package, deps, bool(messages))
+    files["launch/bridge.launch"] = _template("bridge.launch", package)
+    return dict(sorted(files.items()))
+
+
+def _template(name: str, package: str) -> str:
+    text = resources.files("gatewayd.codegen").joinpath("templates", "ros1", name).read_text()
+    return text.replace("@PKG@", package)
+
+
+def _shipped_meta() -> str:
+    return resources.files("gatewayd.shm").joinpath("gatewayd_meta.h").read_text()
+
+
+def _check_topics(resolved: list[tuple[Segment, Resolved]]) -> None:
+    seen: dict[str, str] = {}
+    for segment, r in resolved:
+        other = seen.setdefault(r.topic, segment.name)
+        if other != segment.name:
+            raise ValueError(f"segments {other} and {segment.name} both use topic {r.topic}")
+
+
+def _msg_packages(resolved: list[tuple[Segment, Resolved]], package: str) -> list[str]:
+    """The message packages the node and the generated types use (std_msgs always: Header)."""
+    found = {"std_msgs", "diagnostic_msgs"}
+    for _, r in resolved:
+        if r.package != package:
+            found.add(r.package)
+    return sorted(found)
+
+
+def _cmake(package: str, messages: list[str], deps: list[str]) -> str:
+    components = " ".join(["roscpp", *deps, *(["message_generation"] if messages else [])])
+    runtime = " ".join(["roscpp", *deps, *(["message_runtime"] if messages else [])])
+    lines = [
+        "# Generated by gatewayctl codegen ros1. Do not edit; regenerate from the device map.",
+        "cmake_minimum_required(VERSION 3.0.2)",
+        f"project({package})",
+        "set(CMAKE_CXX_STANDARD 17)",
+        "set(CMAKE_CXX_STANDARD_REQUIRED ON)",
+        f"find_package(catkin REQUIRED COMPONENTS {components})",
+    ]
+    if messages:
+        lines += ["add_message_files(FILES", *(f"  {m}.msg" for m in messages), ")",
+                  f"generate_messages(DEPENDENCIES {' '.join(d for d in deps if d != 'diagnostic_msgs')})"]
+    lines += [
+        f"catkin_package(CATKIN_DEPENDS {runtime})",
+        "include_directories(include ${catkin_INCLUDE_DIRS})",
+        "add_executable(bridge_node src/bridge_node.cpp src/shm_segment.cpp)",
+        "add_dependencies(bridge_node ${${PROJECT_NAME}_EXPORTED_TARGETS} ${catkin_EXPORTED_TARGETS})",
+        "target_link_libraries(bridge_node ${catkin_LIBRARIES} rt pthread)",
+        "install(TARGETS bridge_node RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})",
+        "install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})",
+        "install(DIRECTORY launch DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _package_xml(config: Config, package: str, deps: list[str], messages: bool) -> str:
+    lines = [
+        '<?xml version="1.0"?>',
+        '<package format="2">',
+        f"  <name>{package}</name>",
+        "  <version>1.0.0</version>",
+        f"  <description>ROS 1 bridge for the gatewayd segments of {_xml(config.path.name)} (generated by "
+        "gatewayctl codegen ros1)</description>",
+        '  <maintainer email="gatewayd@example.com">gatewayd</maintainer>',
+        "  <license>Apache-2.0</license>",
+        "  <buildtool_depend>catkin</buildtool_depend>",
+        "  <depend>roscpp</depend>",
+        *(f"  <depend>{d}</depend>" for d in deps),
+    ]
+    if messages:
+        lines += ["  <build_depend>message_generation</build_depend>", "  <exec_depend>message_runtime</exec_depend>"]
+    lines.append("</package>")
+    return "\n".join(lines) + "\n"
+
+
+def _xml(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The node
+
+
+def _cpp_type(msgtype: str) -> str:
+    pkg, _, name = msgtype.partition("/msg/")
+    return f"{pkg}::{name}"
+
+
+def _node(config: Config, package: str, resolved: list[tuple[Segment, Resolved]]) -> str:
+    conv = _Converters(package)
+    bodies = []
+    wiring = []
+    for segment, r in resolved:
+        msg = _cpp_type(r.type)
+        prefix = macro_prefix(segment.name)
+        depth = r.qos.depth
+        if segment.direction is Direction.TO_ROS:
+            bodies.append(conv.fill(segment, r))
+            latch = "true" if r.qos.durability == "transient_local" else "false"
+            wiring.append(f'  bridge.publish<::{segment.name}, {msg}>("{segment.name}", "{r.device}", "{r.topic}", '
+                          f"{depth}, {latch}, {prefix}_LAYOUT_HASH, &fill_{segment.name});")
+        else:
+            bodies.append(conv.take(segment, r))
+            wiring.append(f'  bridge.subscribe<::{segment.name}, {msg}>("{segment.name}", "{r.device}", '
+                          f'"{r.topic}", {depth}, {prefix}_LAYOUT_HASH, &take_{segment.name});')
+    includes = sorted({f"#include <{r.package}/{r.msg_name}.h>" for _, r in resolved} | conv.includes)
+    out = [
+        f"/* bridge_node.cpp - generated by gatewayctl codegen ros1 from {config.path.name}. Do not edit. */",
+        f'#include "{package}/bridge.h"',
+        f'#include "{package}/convert.h"',
+        f'#include "{package}/structs.h"',
+        "",
+        *includes,
+        "",
+        "using gatewayd_ros::get_string;",
+        "using gatewayd_ros::put;",
+        "using gatewayd_ros::put_bool;",
+        "using gatewayd_ros::set_string;",
+        "",
+        "namespace {",
+        "",
+        *conv.prototypes(),
+        *conv.definitions(),
+        *bodies,
+        "}  // namespace",
+        "",
+        "int main(int argc, char** argv) {",
+        f'  ros::init(argc, argv, "{package}");',
+        "  ros::NodeHandle nh;",
+        '  ros::NodeHandle pnh("~");',
+        "  gatewayd_ros::Options options = gatewayd_ros::Options::from_params(pnh);",
+        "  gatewayd_ros::Bridge bridge(nh, options);",
+        *wiring,
+        "  bridge.start();",
+        "  ros::spin();",
+        "  return 0;",
+        "}",
+    ]
+    return "\n".join(out) + "\n"
+
+
+class _Converters:
+    """The C++ statements copying fields between structs and messages, and the struct↔message functions."""
+
+    def __init__(self, package: str) -> None:
+        self.package = package
+        self.includes: set[str] = set()
+        self._pairs: dict[tuple[str, str, bool], tuple[StructType, str]] = {}
+        self._done: dict[tuple[str, str, bool], list[str]] = {}
+
+    def fill(self, segment: Segment, r: Resolved) -> str:
+        head = f"void fill_{segment.name}(const ::{segment.name}& s, {_cpp_type(r.type)}& m, const ros::Time& stamp) {{"
+        lines = [head, "  m.header.stamp = stamp;" if r.stamped else "  (void)stamp;"]
+        lines += self._resizes(segment, r.assignments)
+        for a in r.assignments:
+            lines += self._assign(a, segment.field(a.field).type, True)
+        return "\n".join([*lines, "}", ""])
+
+    def take(self, segment: Segment, r: Resolved) -> str:
+        lines = [f"void take_{segment.name}(const {_cpp_type(r.type)}& m, ::{segment.name}& s) {{"]
+        for a in r.assignments:
+            lines += self._assign(a, segment.field(a.field).type, False)
+        return "\n".join([*lines, "}", ""])
+
+    def _resizes(self, segment: Segment, assignments: tuple[Assignment, ...]) -> list[str]:
+        """A sequence filled element by element (the MultiArray rule, `position[1]`) is sized once, first."""
+        need: dict[tuple[str, ...], int] = {}
+        for a in assignments:
+            if a.index is not None and a.msg_field.length == 0:
+                ctype = segment.field(a.field).type
+                count = ctype.count if isinstance(ctype, Array) else 1
+                need[a.msg_path] = max(need.get(a.msg_path, 0), a.index + count)
+        return [f"  m.{'.'.join(path)}.resize({n});" for path, n in need.items()]
+
+    def _assign(self, a: Assignment, ctype: CType, to_ros: bool) -> list[str]:
+        seg = f"s.{a.field}"
+        msg = f"m.{'.'.join(a.msg_path)}"
+        if a.index is None:
+            return self._value(seg, msg, ctype, a.msg_field, to_ros, "  ")
+        if isinstance(ctype, Array):  # the MultiArray rule: an ARRAY spreads over elements index..index+n-1
+            elem = self._leaf(f"{seg}[i]", f"{msg}[{a.index} + i]", ctype.element, a.msg_field.base, to_ros)
+            guard = "" if to_ros else f"{a.index} + i < {msg}.size() && "
+            return [f"  for (size_t i = 0; {guard}i < {ctype.count}; ++i) {elem}"]
+        stmt = self._leaf(seg, f"{msg}[{a.index}]", ctype, a.msg_field.base, to_ros)
+        if to_ros or a.msg_field.length:
+            return [f"  {stmt}"]
+        return [f"  if ({msg}.size() > {a.index}) {stmt}"]
+
+    def _value(self, seg: str, msg: str, ctype: CType, mf: MsgField, to_ros: bool, ind: str) -> list[str]:
+        if not isinstance(ctype, Array):
+            return [ind + self._leaf(seg, msg, ctype, mf.base, to_ros)]
+        n = ctype.count
+        elem = self._leaf(f"{seg}[i]", f"{msg}[i]", ctype.element, mf.base, to_ros)
+        if to_ros:
+            resize = [f"{ind}{msg}.resize({n});"] if mf.length == 0 else []
+            return [*resize, f"{ind}for (size_t i = 0; i < {n}; ++i) {elem}"]
+        if mf.length:  # fixed message array of the same length (checked)
+            return [f"{ind}for (size_t i = 0; i < {n}; ++i) {elem}"]
+        # robin_bridge's rule: min(len, n) elements, the rest zeroed
+        return [f"{ind}for (size_t i = 0; i < {n}; ++i) {{",
+                f"{ind}  if (i < {msg}.size()) {elem} else std::memset(&{seg}[i], 0, sizeof {seg}[i]);",
+                f"{ind}}}"]
+
+    def _leaf(self, seg: str, msg: str, ctype: CType, base: str, to_ros: bool) -> str:
+        if isinstance(ctype, String):
+            return f"get_string({msg}, {seg}, sizeof {seg});" if to_ros else f"set_string({seg}, sizeof {seg}, {msg});"
+        if isinstance(ctype, Time):
+            return f"put({msg}, {seg});" if to_ros else f"put({seg}, {msg});"
+        if isinstance(ctype, StructType):
+            self._need(ctype, base, to_ros)
+            return f"convert({seg}, {msg});" if to_ros else f"convert({msg}, {seg});"
+        assert isinstance(ctype, Scalar)
+        if to_ros:
+            return f"put_bool({msg}, {seg});" if base == "bool" else f"put({msg}, {seg});"
+        return f"put_bool({seg}, {msg});" if ctype.prim is Prim.BOOL else f"put({seg}, {msg});"
+
+    def _need(self, struct: StructType, msgtype: str, to_ros: bool) -> None:
+        key = (struct.name, msgtype, to_ros)
+        if key in self._done or key in self._pairs:
+            return
+        self._pairs[key] = (struct, msgtype)
+        if not msgtype.startswith(f"{self.package}/"):
+            self.includes.add(f"#include <{msgtype.split('/')[0]}/{msgtype.rsplit('/', 1)[1]}.h>")
+        self._done[key] = self._convert_fn(struct, msgtype, to_ros)
+
+    def _member_field(self, msgtype: str, name: str, ctype: CType) -> MsgField:
+        if msgtype.startswith(f"{self.package}/"):
+            base = ros_base(ctype, self.package, ROS1)
+            return MsgField(name, base.base, base.length)
+        found = next(f for f in msgdefs.fields_of(msgtype, ROS1) or () if f.name == name)
+        return found
+
+    def _convert_fn(self, struct: StructType, msgtype: str, to_ros: bool) -> list[str]:
+        cpp = _cpp_type(msgtype)
+        head = (f"void convert(const ::{struct.name}& s, {cpp}& m)" if to_ros
+                else f"void convert(const {cpp}& m, ::{struct.name}& s)")
+        lines = [head + " {"]
+        for member in struct.members:
+            mf = self._member_field(msgtype, member.name, member.type)
+            lines += self._value(f"s.{member.name}", f"m.{member.name}", member.type, mf, to_ros, "  ")
+        return [*lines, "}", ""]
+
+    def prototypes(self) -> list[str]:
+        heads = [body[0].removesuffix(" {") + ";" for body in self._sorted()]
+        return [*heads, ""] if heads else []
+
+    def definitions(self) -> list[str]:
+        return [line for body in self._sorted() for line in body]
+
+    def _sorted(self) -> Iterator[list[str]]:
+        for key in sorted(self._done):
+            yield self._done[key]
