@@ -1,7 +1,7 @@
 """PLCopen XML for CODESYS: valid TC6, DUTs that are the model's structs, byte-identical, shaped like CODESYS's export.
 
-The TC6 2.01 schema and a real CODESYS V3.5 export live in the shared reference directory (`PLCOPEN_REF`, default
-`../shared/reference/plcopen` next to the repository). CODESYS writes namespace tc6_0200; the 2.01 schema
+The TC6 2.01 schema and a real CODESYS V3.5 export are kept in tests/data/plcopen/
+(`PLCOPEN_REF` overrides it). CODESYS writes namespace tc6_0200; the 2.01 schema
 validates such documents once the namespace is rewritten, as its README says (checked on the export itself).
 """
 
@@ -39,7 +39,7 @@ from gatewayd.shm.layout import layout_of
 xmlschema = pytest.importorskip("xmlschema")
 
 REPO = Path(__file__).resolve().parent.parent
-REF = Path(os.environ.get("PLCOPEN_REF", REPO.parent / "shared" / "reference" / "plcopen"))
+REF = Path(os.environ.get("PLCOPEN_REF", REPO / "tests" / "data" / "plcopen"))
 SCHEMA_NS = "http://www.plcopen.org/xml/tc6_0201"
 NS = {"p": NAMESPACE}
 STRUCTS_MAP = REPO / "tests" / "maps" / "good" / "structs.yaml"
