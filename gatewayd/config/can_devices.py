@@ -1,20 +1,354 @@
-"""Devices on `kind: canopen` and `kind: can` buses (placeholder until the CAN issue lands)."""
+"""Devices on CAN buses: CiA 402 drives on `kind: canopen` (profile diff_drive or cia402_drive), DBC on `kind: can`.
+
+    wheels:
+      bus: can0
+      profile: diff_drive
+      drives: {left: {node: 2, eds: drives/servo.eds}, right: {node: 3, eds: drives/servo.eds, invert: true}}
+      wheel_radius: 0.1
+      track_width: 0.5
+      gear_ratio: 20
+      encoder_cpr: 4096
+      deadman: 200ms
+
+Every EDS is loaded here, with canopen's own reader, so a missing or unreadable file, or one that lacks an
+object the driver maps (controlword, statusword, target and actual velocity, position, PDO parameters,
+heartbeat objects), is a located error of the map. Every key is documented in docs/devices/canopen.md; the
+options handed to the driver are read by gatewayd/drivers/cia402_settings.py.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from gatewayd.config.reading import Report
-from gatewayd.config.yamlmarks import MapNode
-from gatewayd.model import Device
+from gatewayd.config.cia402_segments import Polled, Shape, names, segments
+from gatewayd.config.hints import did_you_mean
+from gatewayd.config.names import check_name
+from gatewayd.config.reading import (
+    Report,
+    as_map,
+    check_keys,
+    get_bool,
+    get_choice,
+    get_duration,
+    get_int,
+    get_map,
+    get_number,
+    get_str,
+    join,
+    value_of,
+)
+from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.model import Device, DeviceProtocol, Prim, Value
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
+
+PROFILES = ("diff_drive", "cia402_drive")
+COMMON_KEYS = ("bus", "profile", "gear_ratio", "encoder_cpr", "mode", "deadman", "poll", "stale_after", "prefix",
+               "heartbeat", "heartbeat_timeout", "consumer_timeout", "event_timer", "inhibit", "boot_timeout", "sdo")
+DIFF_KEYS = (*COMMON_KEYS, "drives", "wheel_radius", "track_width", "command", "max_wheel_speed")
+SINGLE_KEYS = (*COMMON_KEYS, "node", "eds", "invert", "max_speed")
+DRIVE_KEYS = ("node", "eds", "invert")
+SDO_KEYS = ("drive", "index", "subindex", "type", "scale", "unit")
+ROLES = ("left", "right")
+COMMANDS = ("twist", "wheels")
+MODES = (3, 9)
+DEFAULT_DEADMAN = 0.5
+DEFAULT_POLL = 0.1
+DEFAULT_STALE = 0.5
+
+# Objects the driver writes or maps, with their names for messages.
+REQUIRED_OBJECTS: dict[int, str] = {
+    0x1016: "consumer heartbeat time",
+    0x1017: "producer heartbeat time",
+    0x1400: "RPDO1 communication parameter",
+    0x1600: "RPDO1 mapping parameter",
+    0x1800: "TPDO1 communication parameter",
+    0x1801: "TPDO2 communication parameter",
+    0x1A00: "TPDO1 mapping parameter",
+    0x1A01: "TPDO2 mapping parameter",
+    0x6040: "controlword",
+    0x6041: "statusword",
+    0x6060: "modes of operation",
+    0x6064: "position actual value",
+    0x606C: "velocity actual value",
+    0x60FF: "target velocity",
+}
+MAPPED = (0x6040, 0x60FF, 0x6041, 0x606C, 0x6064)
+SDO_TYPES = {p.value: p for p in Prim if p is not Prim.CHAR}
 
 
 def parse_can_device(
     report: Report, name: str, node: MapNode, path: str, kind: str, context: Context
 ) -> Device | None:
-    """Not yet: every serial device is refused with a located error."""
-    report.error(node, path, "devices on CAN buses are not supported yet")
+    """A device on a CAN bus: the CiA 402 profiles on canopen, DBC-described frames on can."""
+    if kind == "can":
+        return _dbc(report, name, node, path, context)
+    profile = get_str(report, node, "profile", path, required=True)
+    if profile is None:
+        return None
+    if profile not in PROFILES:
+        at = value_of(report, node, "profile", path) or node
+        report.error(at, join(path, "profile"), f"unknown CANopen profile '{profile}'",
+                     did_you_mean(profile, PROFILES) or f"known: {', '.join(PROFILES)}")
+        return None
+    return _drive_device(report, name, node, path, profile, context)
+
+
+def _dbc(report: Report, name: str, node: MapNode, path: str, context: Context) -> Device | None:
+    try:
+        from gatewayd.config import can_dbc
+    except ImportError:
+        report.error(node, path, "devices on CAN buses with a DBC file are not supported yet")
+        return None
+    return can_dbc.parse_dbc_device(report, name, node, path, context)
+
+
+def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: str, context: Context
+                  ) -> Device | None:
+    diff = profile == "diff_drive"
+    check_keys(report, node, path, DIFF_KEYS if diff else SINGLE_KEYS)
+    bus = get_str(report, node, "bus", path, required=True)
+    drives = _drives(report, node, path, context) if diff else _single(report, node, path, context)
+    options: list[tuple[str, Value]] = []
+    ok = drives is not None
+    for key, lo, hi in (("gear_ratio", 1e-6, 1e6), ("wheel_radius", 1e-4, 100.0), ("track_width", 1e-3, 100.0),
+                        ("max_wheel_speed", 1e-6, 1e6), ("max_speed", 1e-6, 1e6)):
+        if key in (DIFF_KEYS if diff else SINGLE_KEYS):
+            value = _positive(report, node, key, path, lo, hi)
+            ok = ok and value is not False
+            if isinstance(value, float):
+                options.append((key, value))
+    cpr = get_int(report, node, "encoder_cpr", path, 1, 1 << 24)
+    mode = get_int(report, node, "mode", path, 0, 127)
+    if mode is not None and mode not in MODES:
+        report.error(value_of(report, node, "mode", path) or node, join(path, "mode"),
+                     f"mode {mode} is not a velocity mode", "3 (profile velocity) or 9 (cyclic synchronous velocity)")
+        ok = False
+    command = get_str(report, node, "command", path) if diff else None
+    if command is not None and command not in COMMANDS:
+        report.error(value_of(report, node, "command", path) or node, join(path, "command"),
+                     f"command '{command}' is not one of {', '.join(COMMANDS)}", did_you_mean(command, COMMANDS))
+        ok = False
+    timing = _timing(report, node, path)
+    prefix = _prefix(report, node, path, "wheel" if diff else name)
+    polled, sdo = _sdo(report, node, path, drives or {}, diff)
+    deadman = get_duration(report, node, "deadman", path) or DEFAULT_DEADMAN
+    poll = get_duration(report, node, "poll", path) or DEFAULT_POLL
+    stale = get_duration(report, node, "stale_after", path) or DEFAULT_STALE
+    if not ok or bus is None or drives is None or prefix is None or timing is None or sdo is None:
+        return None
+    shape = Shape(profile, prefix, tuple(drives), command or "twist",
+                  _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled)
+    _register(context, node, path, shape)
+    options += [("drives", {role: dict(spec) for role, spec in drives.items()}), ("command", command or "twist"),
+                ("sdo", sdo), *timing]
+    if cpr is not None:
+        options.append(("encoder_cpr", cpr))
+    if mode is not None:
+        options.append(("mode", mode))
+    return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, tuple(options)))
+
+
+def _option(options: list[tuple[str, Value]], key: str) -> float | None:
+    for name, value in options:
+        if name == key and isinstance(value, float):
+            return value
     return None
+
+
+def _positive(report: Report, node: MapNode, key: str, path: str, lo: float, hi: float) -> float | bool | None:
+    """The key's number within lo..hi as a float; None when absent; False when wrong (recorded)."""
+    at = value_of(report, node, key, path)
+    if at is None:
+        return None
+    number = get_number(report, node, key, path)
+    if number is None:
+        return False
+    if not lo <= number <= hi:
+        report.error(at, join(path, key), f"{key} {number} is out of range {lo:g}..{hi:g}")
+        return False
+    return float(number)
+
+
+def _timing(report: Report, node: MapNode, path: str) -> list[tuple[str, Value]] | None:
+    out: list[tuple[str, Value]] = []
+    ok = True
+    limits = {"heartbeat": (0.001, 65.535), "consumer_timeout": (0.001, 65.535), "heartbeat_timeout": (0.001, 60.0),
+              "event_timer": (0.001, 65.535), "inhibit": (0.0, 6.5535), "boot_timeout": (0.01, 60.0)}
+    for key, (lo, hi) in limits.items():
+        at = value_of(report, node, key, path)
+        value = get_duration(report, node, key, path)
+        if at is None:
+            continue
+        if value is None:
+            ok = False
+        elif not lo <= value <= hi:
+            report.error(at, join(path, key), f"{key} {value:g} s is out of range {lo:g}..{hi:g} s",
+                         "CANopen times are 16-bit counts of ms (inhibit: of 100 us)")
+            ok = False
+        else:
+            out.append((key, value))
+    given = {key: float(value) for key, value in out if isinstance(value, int | float)}
+    beat, loss = given.get("heartbeat", 0.1), given.get("heartbeat_timeout")
+    if loss is not None and loss <= beat:
+        report.error(value_of(report, node, "heartbeat_timeout", path) or node, join(path, "heartbeat_timeout"),
+                     f"heartbeat_timeout {loss:g} s must be longer than the drives' heartbeat {beat:g} s")
+        ok = False
+    return out if ok else None
+
+
+def _prefix(report: Report, node: MapNode, path: str, default: str) -> str | None:
+    prefix = get_str(report, node, "prefix", path)
+    at = value_of(report, node, "prefix", path)
+    if prefix is not None and isinstance(at, ScalarNode) and not check_name(report, at, join(path, "prefix"),
+                                                                           "segment"):
+        return None
+    return prefix or default
+
+
+def _register(context: Context, node: MapNode, path: str, shape: Shape) -> None:
+    """Every generated segment name joins the cross-device duplicate check, located at `profile:`."""
+    entry = node.entry("prefix") or node.entry("profile")
+    at = entry.value if entry is not None else node
+    for segment in names(shape):
+        key = ScalarNode(at.line, at.column, segment, segment, at.file)
+        context.sites.segments.append((key, join(path, segment)))
+
+
+# -- drives and their EDS files -----------------------------------------------------------------------------------
+
+
+def _drives(report: Report, node: MapNode, path: str, context: Context) -> dict[str, dict[str, Value]] | None:
+    mapping = get_map(report, node, "drives", path, required=True)
+    if mapping is None:
+        return None
+    dpath = join(path, "drives")
+    check_keys(report, mapping, dpath, ROLES)
+    drives: dict[str, dict[str, Value]] = {}
+    specs: dict[str, MapNode] = {}
+    ok = True
+    for role in ROLES:
+        entry = mapping.entry(role)
+        if entry is None:
+            report.error(mapping, dpath, f"missing required key '{role}'",
+                         "a differential drive has a left and a right drive")
+            ok = False
+            continue
+        spec = as_map(report, entry.value, join(dpath, role))
+        parsed = _drive(report, spec, join(dpath, role), context) if spec is not None else None
+        ok = ok and parsed is not None
+        if parsed is not None and spec is not None:
+            drives[role], specs[role] = parsed, spec
+    if ok and drives["left"]["node"] == drives["right"]["node"]:
+        at = value_of(report, specs["right"], "node", dpath) or specs["right"]
+        report.error(at, join(dpath, "right.node"), f"node {drives['right']['node']} is also the left drive's",
+                     "every CANopen node has its own id")
+        ok = False
+    return drives if ok else None
+
+
+def _single(report: Report, node: MapNode, path: str, context: Context) -> dict[str, dict[str, Value]] | None:
+    parsed = _drive(report, node, path, context, keys=False)
+    return None if parsed is None else {"drive": parsed}
+
+
+def _drive(report: Report, spec: MapNode, path: str, context: Context, keys: bool = True
+           ) -> dict[str, Value] | None:
+    if keys:
+        check_keys(report, spec, path, DRIVE_KEYS)
+    node_id = get_int(report, spec, "node", path, 1, 127, required=True)
+    invert = get_bool(report, spec, "invert", path)
+    eds = _eds(report, spec, path, context)
+    if node_id is None or eds is False:
+        return None
+    out: dict[str, Value] = {"node": node_id, "invert": bool(invert)}
+    if isinstance(eds, str):
+        out["eds"] = eds
+    return out
+
+
+def _eds(report: Report, spec: MapNode, path: str, context: Context) -> str | bool | None:
+    """The EDS file's resolved path (None: the shipped generic servo EDS), checked; False when wrong."""
+    text = get_str(report, spec, "eds", path)
+    at = value_of(report, spec, "eds", path)
+    if text is None or at is None:
+        return False if at is not None else None
+    file = (context.base / text).resolve()
+    where = join(path, "eds")
+    if not file.is_file():
+        report.error(at, where, f"EDS file '{text}' not found", "paths are relative to the map's directory")
+        return False
+    od = _load(report, at, where, file)
+    if od is None:
+        return False
+    missing = [index for index in REQUIRED_OBJECTS if index not in od]
+    for index in missing:
+        report.error(at, where, f"EDS file '{text}' has no object 0x{index:04X} ({REQUIRED_OBJECTS[index]})",
+                     "the CiA 402 driver writes or maps it")
+    bad = _unmappable(od) if not missing else []
+    for index, data_type in bad:
+        report.error(at, where, f"EDS file '{text}': 0x{index:04X} has data type 0x{data_type:02X}, which cannot "
+                     "be mapped into a PDO")
+    return False if missing or bad else str(file)
+
+
+def _load(report: Report, at: Node, where: str, file: Path) -> Any:
+    import canopen  # only maps with CANopen devices need it
+
+    try:
+        return canopen.import_od(str(file))
+    except Exception as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        report.error(at, where, f"cannot read EDS file '{file.name}': {type(exc).__name__}: {first}")
+        return None
+
+
+def _unmappable(od: Any) -> list[tuple[int, int]]:
+    from gatewayd.codecs.pdo import DATA_TYPES
+
+    out = []
+    for index in MAPPED:
+        data_type = getattr(od[index], "data_type", None)
+        if data_type not in DATA_TYPES:
+            out.append((index, data_type or 0))
+    return out
+
+
+# -- SDO-polled fields --------------------------------------------------------------------------------------------
+
+
+def _sdo(report: Report, node: MapNode, path: str, drives: dict[str, dict[str, Value]], diff: bool
+         ) -> tuple[tuple[Polled, ...], dict[str, Value] | None]:
+    mapping = get_map(report, node, "sdo", path)
+    if mapping is None:
+        return (), ({} if value_of(report, node, "sdo", path) is None else None)
+    spath = join(path, "sdo")
+    polled: list[Polled] = []
+    options: dict[str, Value] = {}
+    ok = True
+    for entry in mapping.entries:
+        sub = join(spath, entry.name)
+        spec = as_map(report, entry.value, sub)
+        if not check_name(report, entry.key, sub, "field") or spec is None:
+            ok = False
+            continue
+        check_keys(report, spec, sub, SDO_KEYS)
+        role = get_str(report, spec, "drive", sub, required=diff) or ("drive" if not diff else None)
+        if role is not None and diff and role not in ROLES:
+            report.error(value_of(report, spec, "drive", sub) or spec, join(sub, "drive"),
+                         f"drive '{role}' is not one of {', '.join(ROLES)}", did_you_mean(role, ROLES))
+            role = None
+        index = get_int(report, spec, "index", sub, 0x1000, 0xFFFF, required=True)
+        subindex = get_int(report, spec, "subindex", sub, 0, 255)
+        prim = get_choice(report, spec, "type", sub, Prim) or Prim.LREAL
+        scale = get_number(report, spec, "scale", sub)
+        unit = get_str(report, spec, "unit", sub)
+        if role is None or index is None:
+            ok = False
+            continue
+        polled.append(Polled(entry.name, prim, unit))
+        options[entry.name] = {"drive": role, "index": index, "subindex": subindex or 0,
+                               "scale": 1.0 if scale is None else float(scale)}
+    return tuple(polled), (options if ok else None)

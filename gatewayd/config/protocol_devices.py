@@ -7,9 +7,11 @@ module only routes a device to the module of its bus's kind; they share one sign
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from gatewayd.config.checks import Sites
 from gatewayd.config.reading import Report
@@ -62,3 +64,28 @@ def parse_protocol_device(
         report.error(node, path, f"devices on {kind} buses are not supported")
         return None
     return parser(report, name, node, path, kind, context)
+
+
+def render_device(device: Device) -> dict[str, Any]:
+    """A non-register device written back as map YAML (`gatewayctl validate --expand`), by its protocol's module.
+
+    The module that parses a protocol offers `render_device(device) -> dict`. Such a device cannot be written
+    as explicit register segments (its fields have no registers), so a protocol without one is refused."""
+    kind = device.protocol.kind if device.protocol is not None else ""
+    module_name = _RENDERERS.get(kind)
+    if module_name is None:
+        raise ValueError(f"device {device.name}: writing back a {kind!r} device is not supported")
+    module = importlib.import_module(module_name)
+    render: Callable[[Device], dict[str, Any]] = module.render_device
+    return render(device)
+
+
+# protocol kind -> the config module that writes such a device back
+_RENDERERS = {
+    "dbc": "gatewayd.config.can_dbc",
+    "jbd": "gatewayd.config.serial_devices",
+    "daly": "gatewayd.config.serial_devices",
+    "frames": "gatewayd.config.serial_devices",
+    "diff_drive": "gatewayd.config.can_devices",
+    "cia402": "gatewayd.config.can_devices",
+}

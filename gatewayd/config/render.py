@@ -154,6 +154,10 @@ def _rs485(rs485: Rs485) -> _Flow:
 
 
 def _device(device: Device) -> dict[str, Any]:
+    if device.protocol is not None:  # a non-register device: its protocol's config module writes it back
+        from gatewayd.config.protocol_devices import render_device
+
+        return render_device(device)
     out: dict[str, Any] = {"bus": device.bus, "unit_id": device.unit_id, "poll": duration(device.poll)}
     if device.write_fc is not WriteFc.AUTO:
         out["write_fc"] = device.write_fc.value

@@ -26,6 +26,7 @@ BENCHMARKS = {
     "publish": "tools.bench.publish",
     "rss": "tools.bench.rss",
     "rtu": "tools.bench.rtu",
+    "can": "tools.bench.can",
 }
 
 
