@@ -11,19 +11,20 @@ from pathlib import Path
 import pytest
 
 from tests import cpeer
+from tools.bench.__main__ import BENCHMARKS
 
 REPO = Path(__file__).resolve().parent.parent
-BENCHES = {"overhead", "breakdown", "publish", "rss", "rtu"}
+BENCHES = set(BENCHMARKS)  # every registered benchmark must report
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(150)
 @pytest.mark.skipif(not cpeer.gcc_available(), reason="the publish benchmark builds its C baseline with gcc")
 def test_quick_benchmarks_produce_numbers(tmp_path: Path) -> None:
     """Every benchmark runs in quick mode, exits 0 and reports finite positive medians (baselines included)."""
     out = tmp_path / "bench.json"
     proc = subprocess.run(
         [sys.executable, "-m", "tools.bench", "--quick", "--json", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=50,
+        cwd=REPO, capture_output=True, text=True, timeout=140,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     result = json.loads(out.read_text())

@@ -10,7 +10,7 @@ import sys
 import time
 
 from gatewayd.config import load
-from gatewayd.model import Bus, ModbusRtuBus, ModbusUdpBus
+from gatewayd.model import Bus, CanBus, CanopenBus, ModbusRtuBus, ModbusUdpBus, SerialBus
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,8 +30,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _up(bus: Bus) -> bool:
-    if isinstance(bus, ModbusRtuBus):
+    if isinstance(bus, ModbusRtuBus | SerialBus):
         return os.path.exists(bus.device)
+    if isinstance(bus, CanopenBus | CanBus):  # an slcan adapter is a tty; other interfaces cannot be probed
+        return bus.interface != "slcan" or os.path.exists(bus.channel.split("@")[0])
     if isinstance(bus, ModbusUdpBus):
         return True  # nothing to connect to: a datagram server cannot be probed without a request
     try:

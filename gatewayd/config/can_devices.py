@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.cia402_segments import Polled, Shape, names, segments
+from gatewayd.config.devices import UNGUARDED, WRITERS
 from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
@@ -139,6 +140,7 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
     stale = get_duration(report, node, "stale_after", path) or DEFAULT_STALE
     if not ok or bus is None or drives is None or prefix is None or timing is None or sdo is None:
         return None
+    _deadman_warning(report, node, path, deadman)
     shape = Shape(profile, prefix, tuple(drives), command or "twist",
                   _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled)
     _register(context, node, path, shape)
@@ -149,6 +151,13 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
     if mode is not None:
         options.append(("mode", mode))
     return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, tuple(options)))
+
+
+def _deadman_warning(report: Report, node: MapNode, path: str, deadman: float) -> None:
+    """As for any command segment: an unmodified robin_bridge never advances the writer sequence."""
+    at = value_of(report, node, "deadman", path) or node
+    report.warn(at, join(path, "deadman"), f"the motion command's deadman ({deadman:g} s) arms only once the "
+                f"writer advances the writer sequence; {UNGUARDED}", WRITERS)
 
 
 def _option(options: list[tuple[str, Value]], key: str) -> float | None:

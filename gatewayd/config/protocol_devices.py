@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gatewayd.config.checks import Sites
-from gatewayd.config.reading import Report
+from gatewayd.config.reading import Report, join
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import Device, StructType
 
@@ -63,7 +63,14 @@ def parse_protocol_device(
     if parser is None:
         report.error(node, path, f"devices on {kind} buses are not supported")
         return None
-    return parser(report, name, node, path, kind, context)
+    device = parser(report, name, node, path, kind, context)
+    if device is not None:  # the ROS mappings a driver's config module built itself are checked like the map's
+        from gatewayd.config.rosmap import check_default_mapping
+
+        for segment in device.segments:
+            if segment.ros is not None:
+                check_default_mapping(report, node, join(join(path, "segments"), segment.name), segment)
+    return device
 
 
 def render_device(device: Device) -> dict[str, Any]:
@@ -87,5 +94,5 @@ _RENDERERS = {
     "daly": "gatewayd.config.serial_devices",
     "frames": "gatewayd.config.serial_devices",
     "diff_drive": "gatewayd.config.can_devices",
-    "cia402": "gatewayd.config.can_devices",
+    "cia402_drive": "gatewayd.config.can_devices",
 }

@@ -290,7 +290,7 @@ class DbcDevice:
 
     def _send(self, codec: MessageCodec, data: bytes) -> None:
         try:
-            self._bus.link.send(codec.frame_id, data)
+            self._bus.link.send(codec.frame_id, data, extended=codec.extended)
         except TransportError:
             self.send_errors += 1
             raise

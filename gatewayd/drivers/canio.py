@@ -9,7 +9,7 @@
 
 Receiving: an interface with a file descriptor (socketcan, slcan on a tty) is read by the loop itself
 (`add_reader`), up to `BATCH` frames per wake-up; one without (python-can's `virtual`) is read by python-can's
-own `Notifier` thread, which hands each frame to the loop with `call_soon_threadsafe`. Either way every
+own `Notifier` thread, which queues frames and wakes the loop once per batch (`call_soon_threadsafe`). Either way every
 subscriber runs on the loop thread, which alone owns gateway state.
 
 Bus off: socketcan reports it as an error frame whose id has CAN_ERR_BUSOFF (0x40) set; it fails the link
@@ -19,6 +19,8 @@ Bus off: socketcan reports it as an error frame whose id has CAN_ERR_BUSOFF (0x4
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -39,16 +41,36 @@ Handler = Callable[[can.Message], None]
 
 
 class _Edge(can.Listener):
-    """What python-can's Notifier calls (on the loop, since it is given one): frames and read errors."""
+    """What python-can's Notifier thread calls: frames are queued and handed to the loop in batches (one
+    wake-up of the loop per batch, not per frame), read errors are handed over as they come."""
 
-    def __init__(self, link: CanLink) -> None:
+    def __init__(self, link: CanLink, loop: asyncio.AbstractEventLoop) -> None:
         self._link = link
+        self._loop = loop
+        self._queue: collections.deque[can.Message] = collections.deque()
+        self._lock = threading.Lock()
+        self._scheduled = False
 
     def on_message_received(self, msg: can.Message) -> None:
-        self._link.deliver(msg)
+        with self._lock:
+            self._queue.append(msg)
+            if self._scheduled:
+                return
+            self._scheduled = True
+        with contextlib.suppress(RuntimeError):  # the loop closed under us: the daemon is stopping
+            self._loop.call_soon_threadsafe(self._drain)
+
+    def _drain(self) -> None:
+        with self._lock:
+            batch, self._queue = self._queue, collections.deque()
+            self._scheduled = False
+        deliver = self._link.deliver
+        for msg in batch:
+            deliver(msg)
 
     def on_error(self, exc: Exception) -> None:
-        self._link.fail(f"receiving failed: {exc}")
+        with contextlib.suppress(RuntimeError):
+            self._loop.call_soon_threadsafe(self._link.fail, f"receiving failed: {exc}")
 
 
 class CanLink:
@@ -65,6 +87,7 @@ class CanLink:
         self.error_frames = 0
         self.send_errors = 0
         self.read_errors = 0
+        self.handler_errors = 0
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._fd: int | None = None
@@ -112,6 +135,7 @@ class CanLink:
         kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate}
         if self.interface == "slcan":
             kwargs["sleep_after_open"] = SLCAN_SETTLE
+            kwargs["timeout"] = 0  # the port's read timeout: recv(0) on the loop must never wait for bytes
         try:
             self._bus = await asyncio.to_thread(can.Bus, **kwargs)
         except (can.CanError, OSError, ValueError) as exc:
@@ -129,7 +153,7 @@ class CanLink:
             self._fd = fd
             loop.add_reader(fd, self._readable)
         else:
-            self._notifier = can.Notifier(bus, [_Edge(self)], timeout=0.1, loop=loop)
+            self._notifier = can.Notifier(bus, [_Edge(self, loop)], timeout=0.1)
 
     def _readable(self) -> None:
         bus = self._bus
@@ -154,7 +178,13 @@ class CanLink:
             return
         self.frames_in += 1
         for handler in self._handlers:
-            handler(msg)
+            try:
+                handler(msg)
+            except Exception:  # the edge's boundary: one frame a handler chokes on must not cost the others
+                self.handler_errors += 1
+                if self.handler_errors == 1 or self.handler_errors % 1000 == 0:
+                    log.exception("can frame handler failed", bus=self.name, can_id=hex(msg.arbitration_id),
+                                  count=self.handler_errors)
 
     def fail(self, reason: str) -> None:
         """Mark the interface failed (once) and tell whoever watches; the owner closes and reopens it."""
@@ -167,15 +197,17 @@ class CanLink:
         for handler in list(self._lost):
             handler(self._failure)
 
-    def send(self, arbitration_id: int, data: bytes, remote: bool = False) -> None:
-        """Send one frame now (any thread); TransportError when the interface refuses it or is down."""
+    def send(self, arbitration_id: int, data: bytes, remote: bool = False, extended: bool | None = None) -> None:
+        """Send one frame now (any thread); TransportError when the interface refuses it or is down.
+
+        `extended`: a 29-bit identifier (None: when the id does not fit 11 bits; a DBC says it explicitly)."""
         bus = self._bus
         if bus is None or self._failure is not None:
             raise self._failure or TransportError(f"CAN interface {self.name} is not open")
         msg = can.Message(
             arbitration_id=arbitration_id,
             data=data,
-            is_extended_id=arbitration_id > 0x7FF,
+            is_extended_id=arbitration_id > 0x7FF if extended is None else extended,
             is_remote_frame=remote,
         )
         with self.send_lock:
@@ -214,4 +246,5 @@ class CanLink:
             "error_frames": self.error_frames,
             "send_errors": self.send_errors,
             "read_errors": self.read_errors,
+            "handler_errors": self.handler_errors,
         }

@@ -27,6 +27,7 @@ BENCHMARKS = {
     "rss": "tools.bench.rss",
     "rtu": "tools.bench.rtu",
     "can": "tools.bench.can",
+    "canopen": "tools.bench.canopen",
 }
 
 

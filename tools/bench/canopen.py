@@ -1,0 +1,220 @@
+"""CiA 402 TPDOs into segments: frames per second, CPU per frame and PDO-arrival-to-segment latency.
+
+The same method as tools/bench/can.py (which measures the DBC path), on the CANopen path: the real runtime
+(`Gateway` on a map with one `cia402_drive` on a python-can `virtual` channel) boots a simulated drive
+(tools/sim/cia402.py: NMT, SDO configuration, read-back), then the simulator leaves the bus and a sender thread
+paces TPDO1 frames (statusword + velocity actual, 6 bytes, the drive's own COB-ID 0x182) at 7,400 a second,
+one by one and in 10 ms bursts. Every frame goes through python-can, canio's hand-over to the loop, canopen's
+`notify` dispatch, the precompiled PDO layout, the state machine bookkeeping, `Sink.publish`, pack and the shm
+publish of the drive's state segment. Measured as in can.py: rate into the segment, frames lost, CPU of the
+process minus the sender's own per frame and as a share of a core, latency `bus.send` → shm publish p50/p99.
+The drive's heartbeat_timeout is long, so its silence during the run is not a loss.
+
+Run: `python -m tools.bench.canopen [--quick]` (standalone; the suite's `--only canopen` once registered).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import random
+import statistics
+import struct
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from gatewayd.config import load
+from gatewayd.drivers.canopen_bus import CanopenNetwork
+from gatewayd.model import Bus, CanopenBus
+from gatewayd.runtime.gateway import Gateway
+from gatewayd.shm.client import unlink
+from gatewayd.shm.segment import Segment as ShmSegment
+from tools.bench.can import BURST, CPU_TARGET, FULL, P99_TARGET_MS, QUICK, RATE, Plan, Run, Sender
+from tools.bench.common import Figure, Stat, machine, suffix, until
+from tools.sim.cia402 import SimDrives
+
+NODE = 2
+TPDO1 = 0x180 + NODE
+ENABLED = 0x0627  # statusword: operation enabled, voltage enabled, remote, target reached
+
+MAP = """\
+buses:
+  bench: {{kind: canopen, interface: virtual, channel: {channel}, timeout: 500ms}}
+devices:
+  {device}:
+    bus: bench
+    profile: cia402_drive
+    node: {node}
+    gear_ratio: 20
+    encoder_cpr: 4096
+    heartbeat_timeout: 60s
+    stale_after: 5s
+"""
+
+
+def payloads(count: int, seed: int = 1) -> list[bytes]:
+    """TPDO1 payloads: operation enabled and a varying velocity (increments/s)."""
+    rng = random.Random(seed)
+    return [struct.pack("<Hi", ENABLED, rng.randrange(-200_000, 200_000)) for _ in range(count)]
+
+
+async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False) -> Run:
+    """Boot the drive through the real runtime, silence the simulator, pace TPDOs; see the module docstring.
+
+    `hot`: no sender; frames are handed to canio's `deliver` on the loop itself, back to back (gatewayd's own
+    part of the path: dispatch, decode, state, publish, pack, shm)."""
+    sfx = suffix()
+    device = f"drv_{sfx}"
+    segment_name = f"{device}_state"
+    channel = f"bench_canopen_{sfx}"
+    path = tmp / f"{sfx}.yaml"
+    path.write_text(MAP.format(channel=channel, device=device, node=NODE))
+    config = load(path)
+    published: list[int] = []
+
+    def observe(segment: ShmSegment) -> None:
+        if segment.name == segment_name:
+            published.append(time.monotonic_ns())
+
+    sim = SimDrives(channel, [NODE])
+    sim.start()
+    buses: list[CanopenNetwork] = []
+    gateway = Gateway(config, sample_bus_factory=lambda bus: _made(buses, bus), observer=observe)
+    await gateway.start()
+    try:
+        await until(_booted(gateway, device), 10.0, "the drive to boot")
+        await sim.stop()  # from now on only the sender's TPDOs are on the bus
+        if hot:
+            return _hot_path(buses[0], plan, published)
+        warm = Sender(channel, TPDO1, payloads(200, seed=2), RATE)
+        warm.start()
+        await asyncio.to_thread(warm.join)
+        warm.close()
+        await until(_at_least(published, 200), 10.0, "the warm-up frames")
+        published.clear()
+        sender = Sender(channel, TPDO1, payloads(plan.frames), RATE, burst)
+        cpu0 = time.process_time_ns()
+        wall0 = time.perf_counter()
+        sender.start()
+        await asyncio.to_thread(sender.join)
+        with contextlib.suppress(RuntimeError):  # what never arrived is counted as lost below
+            await until(_at_least(published, plan.frames), 5.0, "every frame in the segment")
+        wall = time.perf_counter() - wall0
+        cpu = time.process_time_ns() - cpu0 - sender.cpu_ns
+        sender.close()
+        latencies = sorted((p - s) / 1e6 for p, s in zip(published, sender.sent_ns, strict=False))
+        return Run(
+            rate=len(published) / (max(published) - min(sender.sent_ns)) * 1e9 if published else 0.0,
+            lost=plan.frames - len(published),
+            cpu_us=cpu / 1e3 / max(1, len(published)),
+            cpu_share=cpu / 1e9 / wall,
+            p50_ms=statistics.median(latencies) if latencies else float("nan"),
+            p99_ms=latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))] if latencies else float("nan"),
+        )
+    finally:
+        await gateway.stop()
+        with contextlib.suppress(Exception):  # already stopped after the boot, normally
+            await sim.stop()
+        for _, segment in config.segments():
+            unlink(segment.name)
+
+
+def _made(buses: list[CanopenNetwork], bus: Bus) -> CanopenNetwork:
+    assert isinstance(bus, CanopenBus)
+    buses.append(CanopenNetwork(bus))
+    return buses[-1]
+
+
+def _hot_path(net: CanopenNetwork, plan: Plan, published: list[int]) -> Run:
+    msgs = [can.Message(arbitration_id=TPDO1, data=p, is_extended_id=False) for p in payloads(plan.frames)]
+    published.clear()
+    deliver = net.link.deliver
+    cpu0 = time.thread_time_ns()
+    wall0 = time.perf_counter()
+    for msg in msgs:
+        deliver(msg)
+    wall = time.perf_counter() - wall0
+    cpu = time.thread_time_ns() - cpu0
+    return Run(rate=len(msgs) / wall, lost=len(msgs) - len(published), cpu_us=cpu / 1e3 / len(msgs),
+               cpu_share=cpu / 1e9 / wall, p50_ms=float("nan"), p99_ms=float("nan"))
+
+
+def _booted(gateway: Gateway, device: str) -> Any:
+    async def check() -> bool:
+        driver = gateway.status()["devices"][device].get("driver", {})
+        return bool(driver.get("drives", {}).get("drive", {}).get("booted"))
+
+    return check
+
+
+def _at_least(items: list[int], count: int) -> Any:
+    async def check() -> bool:
+        return len(items) >= count
+
+    return check
+
+
+async def run(quick: bool) -> list[Figure]:
+    """Repetitions of the paced and the burst run, interleaved."""
+    plan = QUICK if quick else FULL
+    paced: list[Run] = []
+    bursts: list[Run] = []
+    hot: list[Run] = []
+    with tempfile.TemporaryDirectory(prefix="gatewayd-bench-canopen-") as tmp:
+        for _ in range(plan.reps):
+            paced.append(await gatewayd_run(plan, Path(tmp)))
+            bursts.append(await gatewayd_run(plan, Path(tmp), burst=BURST))
+            hot.append(await gatewayd_run(plan, Path(tmp), hot=True))
+    per_frame = 1e6 * CPU_TARGET / RATE
+    setup = f"virtual bus in-process, {plan.frames} TPDOs x {plan.reps}, statusword + velocity 6 B"
+    figs: list[Figure] = []
+    for label, runs in (("paced", paced), ("10 ms bursts", bursts)):
+        lost = sum(r.lost for r in runs)
+        rate = Stat.of([r.rate for r in runs])
+        cpu_us = Stat.of([r.cpu_us for r in runs])
+        share = Stat.of([100 * r.cpu_share for r in runs])
+        p99 = Stat.of([r.p99_ms for r in runs])
+        figs += [
+            Figure("canopen", f"{label}: TPDOs into the segment", "frames/s", rate,
+                   target=f">= {RATE:.0f}, none lost", met=rate.median >= RATE * 0.98 and lost == 0,
+                   note=f"{lost} lost; {setup}"),
+            Figure("canopen", f"{label}: CPU per TPDO (all-in)", "µs", cpu_us, target=f"<= {per_frame:.0f} µs",
+                   met=cpu_us.median <= per_frame),
+            Figure("canopen", f"{label}: CPU at 7,400 TPDOs/s", "% of a core", share,
+                   target=f"< {100 * CPU_TARGET:.0f} %", met=share.median < 100 * CPU_TARGET),
+            Figure("canopen", f"{label}: latency p50", "ms", Stat.of([r.p50_ms for r in runs]),
+                   note="bus.send returned -> shm published"),
+            Figure("canopen", f"{label}: latency p99", "ms", p99, target=f"< {P99_TARGET_MS:g} ms",
+                   met=p99.median < P99_TARGET_MS),
+        ]
+    figs.append(Figure("canopen", "hot path: deliver -> segment", "µs/TPDO", Stat.of([r.cpu_us for r in hot]),
+                       note=f"{sum(r.lost for r in hot)} lost; dispatch, decode, publish, pack, shm; on the loop"))
+    return figs
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m tools.bench.canopen [--quick]`: this benchmark alone, as a table."""
+    import logging
+    import sys
+
+    from gatewayd import logs
+    from tools.bench.__main__ import table
+
+    args = sys.argv[1:] if argv is None else argv
+    logs.configure(json=False, level=logging.WARNING)
+    info = machine()
+    figures = asyncio.run(run("--quick" in args))
+    print(f"# {info['date']}; {info['nproc']} CPUs ({info['cpu']}), Linux {info['kernel']}, Python "
+          f"{info['python']}; commit {info['commit']}; load average at start {info['loadavg']}, at end "
+          f"{[round(x, 2) for x in os.getloadavg()]}")
+    print(table(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
