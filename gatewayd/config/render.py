@@ -33,6 +33,8 @@ from gatewayd.model import (
     Order,
     Parity,
     Register,
+    RosMapping,
+    RosQos,
     Rs485,
     Segment,
     SerialBus,
@@ -125,6 +127,19 @@ def _bus(bus: Bus) -> _Flow:
     return out
 
 
+def _ros(ros: RosMapping) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if ros.topic is not None:
+        out["topic"] = ros.topic
+    if ros.type is not None:
+        out["type"] = ros.type
+    if ros.fields:
+        out["fields"] = _Flow(ros.fields)
+    if ros.qos != RosQos():
+        out["qos"] = _Flow(depth=ros.qos.depth, durability=ros.qos.durability, reliability=ros.qos.reliability)
+    return out
+
+
 def _plain_bus(bus: SerialBus | CanopenBus | CanBus, backoff: _Flow) -> _Flow:
     """The buses of non-register devices: every setting by its map key, durations written as durations."""
     out = _Flow(kind=bus.kind)
@@ -175,6 +190,10 @@ def _segment(segment: Segment) -> dict[str, Any]:
         out["deadman"] = duration(segment.deadman)
     if segment.stale_after is not None:
         out["stale_after"] = duration(segment.stale_after)
+    if segment.remote_write:
+        out["remote_write"] = True
+    if segment.ros is not None:
+        out["ros"] = _ros(segment.ros)
     out["fields"] = {f.name: _field(f) for f in segment.fields}
     return out
 

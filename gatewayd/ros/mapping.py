@@ -38,7 +38,6 @@ from gatewayd.model import (
     CType,
     Device,
     Direction,
-    Field,
     Prim,
     RosMapping,
     RosQos,
@@ -83,21 +82,24 @@ class Resolved:
 
     @property
     def ros1_type(self) -> str:
+        """`pkg/Name`, as ROS 1 tools (rostopic, roscpp headers) spell it."""
         return msgdefs.ros1_name(self.type)
 
     @property
     def package(self) -> str:
+        """The message type's package."""
         return self.type.split("/", 1)[0]
 
     @property
     def msg_name(self) -> str:
+        """The message type's name without its package."""
         return self.type.rsplit("/", 1)[1]
 
 
 @dataclass(frozen=True, slots=True)
 class Issue:
     """A mistake in a mapping. `entry` indexes `RosMapping.fields` (None: about the mapping as a whole);
-    `at` says what to point at: "key" (the message field), "value" (the segment field) or "type"."""
+    `at` says what to point at: "key" (the message field), "value" (the segment field), "type" or "fields"."""
 
     entry: int | None
     at: str
@@ -384,9 +386,3 @@ def _generated(segment: Segment, package: str, dialect: str) -> tuple[Assignment
         base = ros_base(f.type, package, dialect)
         out.append(Assignment((f.name,), f.name, None, MsgField(f.name, base.base, base.length)))
     return tuple(out)
-
-
-def numeric_fields(segment: Segment) -> tuple[Field, ...]:
-    """The fields a `*MultiArray` carries, in declaration order."""
-    return tuple(f for f in segment.fields
-                 if isinstance(f.type.element if isinstance(f.type, Array) else f.type, Scalar))

@@ -62,10 +62,12 @@ class MsgField:
 
     @property
     def is_message(self) -> bool:
+        """A nested message (time and duration are leaves, not messages)."""
         return "/" in self.base
 
     @property
     def is_array(self) -> bool:
+        """A fixed array or a sequence."""
         return self.length is not None
 
     def spelled(self) -> str:

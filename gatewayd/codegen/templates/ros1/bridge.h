@@ -54,6 +54,12 @@ inline uint64_t mono_ns() {
   return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
 }
 
+inline double wall_s() {
+  struct timespec ts;
+  clock_gettime(CLOCK_REALTIME, &ts);
+  return static_cast<double>(ts.tv_sec) + static_cast<double>(ts.tv_nsec) / 1e9;
+}
+
 inline const char* quality_name(unsigned q) {
   static const char* names[] = {"NOT_YET", "GOOD", "STALE", "COMM_LOST", "DEVICE_ERROR"};
   return q < 5 ? names[q] : "UNKNOWN";
@@ -89,7 +95,7 @@ class Channel {
   /* The segment's state as one DiagnosticStatus: level from quality, liveness and layout. */
   diagnostic_msgs::DiagnosticStatus status() const {
     diagnostic_msgs::DiagnosticStatus s;
-    s.name = "gatewayd: " + seg_.name();
+    s.name = "gatewayd/" + device_ + "/" + seg_.name();
     s.hardware_id = device_;
     s.values.push_back(kv("topic", topic_));
     if (!problem_.empty()) {
@@ -106,24 +112,35 @@ class Channel {
     unsigned q = meta_.quality;
     s.values.push_back(kv("quality", quality_name(q)));
     s.values.push_back(kv("seq", meta_.seq));
+    s.values.push_back(kv("age_s", meta_.update_wall_ns ? wall_s() - static_cast<double>(meta_.update_wall_ns) / 1e9
+                                                         : -1.0));
     s.values.push_back(kv("daemon_pid", meta_.daemon_pid));
     s.values.push_back(kv("heartbeat_age_s", heartbeat_age));
-    if (meta_.direction == GATEWAYD_DIR_TO_DEVICE) {
+    bool command = meta_.direction == GATEWAYD_DIR_TO_DEVICE;
+    if (command) {
       s.values.push_back(kv("writer_seq", meta_.writer_seq));
       s.values.push_back(kv("applied_seq", meta_.applied_seq));
       s.values.push_back(kv("result", result_name(meta_.result)));
     }
+    s.message = quality_name(q);
     if (heartbeat_age > options_.daemon_timeout) {
       s.level = diagnostic_msgs::DiagnosticStatus::STALE;
-      s.message = "gatewayd not seen for " + std::to_string(heartbeat_age) + " s";
+      s.message = "gatewayd silent for " + std::to_string(heartbeat_age) + " s";
     } else if (q == GATEWAYD_QUALITY_GOOD) {
       s.level = diagnostic_msgs::DiagnosticStatus::OK;
-      s.message = "GOOD";
+      if (command && meta_.result == GATEWAYD_RESULT_REFUSED) {
+        s.level = diagnostic_msgs::DiagnosticStatus::WARN;
+        s.message = "GOOD, last command REFUSED";
+      } else if (command && meta_.result == GATEWAYD_RESULT_DEVICE_ERROR) {
+        s.level = diagnostic_msgs::DiagnosticStatus::ERROR;
+        s.message = "GOOD, last command DEVICE_ERROR";
+      }
+    } else if (q == GATEWAYD_QUALITY_NOT_YET) {
+      s.level = diagnostic_msgs::DiagnosticStatus::WARN;
+    } else if (q == GATEWAYD_QUALITY_STALE) {
+      s.level = diagnostic_msgs::DiagnosticStatus::STALE;
     } else {
-      s.level = (q == GATEWAYD_QUALITY_NOT_YET || q == GATEWAYD_QUALITY_STALE)
-                    ? diagnostic_msgs::DiagnosticStatus::WARN
-                    : diagnostic_msgs::DiagnosticStatus::ERROR;
-      s.message = quality_name(q);
+      s.level = diagnostic_msgs::DiagnosticStatus::ERROR;
     }
     return s;
   }
