@@ -1,4 +1,5 @@
-# The demo map: a conveyor PLC and a Yaskawa HC10 arm, both simulated by `python -m tools.sim` on loopback.
+# The demo map: a conveyor PLC and a Yaskawa HC10 arm (Modbus TCP), two I/O modules on an RS-485 line, and the
+# robot's two CANopen wheel drives, all simulated (tools/sim) on loopback and pseudo-terminals.
 #
 # Every key is documented in docs/config.md; the register maps are docs/devices/conveyor.md and
 # docs/devices/hc10.md. Addresses are ZERO-BASED Modbus protocol addresses (holding 10 is "40011" in manuals
@@ -26,6 +27,10 @@ buses:
   # deadline first; `gatewayctl status` shows the line's utilisation, and `validate` warns when the polls below
   # could not fit at this baud rate.
   rs485: {kind: modbus_rtu, device: /tmp/gatewayd-demo/rs485, baudrate: 115200, parity: N, stopbits: 1, timeout: 200ms}
+  # The wheel drives: CiA 402 servos on CANopen, gatewayd the NMT master sending its heartbeat every 100ms (each
+  # drive watches it and stops by itself if gatewayd dies). On the robot: interface socketcan, channel can0; the
+  # demo's drive simulator (python -m tools.sim.cia402) is a USB-CAN adapter speaking slcan on this pty.
+  can0: {kind: canopen, interface: slcan, channel: /tmp/gatewayd-demo/can0, bitrate: 1000000, heartbeat: 100ms}
 
 devices:
   # -- The conveyor PLC: part sensors, belt drive, motor temperature, the packing handshake. -------------
@@ -104,3 +109,18 @@ devices:
   # Requests a laser-scanner field set. NOT a safety function: the scanner and the safety controller enforce
   # safety; this only asks for a field, and falls back to the largest when ROS goes quiet.
   zones: {bus: rs485, unit_id: 4, profile: safety_zone_selector, prefix: zones_}
+
+  # -- The wheels: two CiA 402 drives (nodes 2 and 3) as one differential drive (docs/devices/canopen.md). --
+  # Three segments: wheel_cmd (ROS -> drives: linear/angular velocity, guarded by the deadman: zero velocity and
+  # quick stop when the writer goes quiet), wheel_ctl (enable, disable, quick_stop, fault_reset: pulses) and
+  # wheel_state (velocities, positions, CiA 402 states, faults). The right drive is mounted mirrored: `invert`
+  # hides that from ROS in both directions. Motion is never enabled, or a fault reset, without a wheel_ctl command.
+  wheels:
+    bus: can0
+    profile: diff_drive
+    drives: {left: {node: 2}, right: {node: 3, invert: true}}
+    wheel_radius: 0.1      # m
+    track_width: 0.5       # m
+    gear_ratio: 20
+    encoder_cpr: 4096
+    deadman: 200ms

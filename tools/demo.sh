@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# `make demo`: simulated conveyor PLC and HC10 arm, gatewayd on etc/gatewayd.yaml, and a live
+# `make demo`: simulated conveyor PLC, HC10 arm, RS-485 I/O modules and CANopen wheel drives, gatewayd on
+# etc/gatewayd.yaml, and a live
 # `gatewayctl dump conveyor --watch`. Ctrl-C (or DEMO_SECONDS running out) stops everything and removes the
 # map's segments, so no process or segment is left behind.
 set -uo pipefail
@@ -9,13 +10,14 @@ MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
-sim_pid=""; gw_pid=""; hold_pid=""; rtu=/tmp/gatewayd-demo/rs485
+sim_pid=""; gw_pid=""; hold_pid=""; drives_pid=""; rtu=/tmp/gatewayd-demo/rs485
 
 cleanup() {
   trap - EXIT INT TERM
   [ -n "$hold_pid" ] && kill -TERM "$hold_pid" 2>/dev/null && wait "$hold_pid" 2>/dev/null
   [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
   [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
+  [ -n "$drives_pid" ] && kill -TERM "$drives_pid" 2>/dev/null && wait "$drives_pid" 2>/dev/null
   "$BIN/gatewayctl" --config "$MAP" clean >/dev/null
   rmdir "$(dirname "$rtu")" 2>/dev/null
   echo "demo stopped; logs were in $run (removed)"
@@ -28,7 +30,10 @@ rtu=/tmp/gatewayd-demo/rs485   # the RS-485 line's device in etc/gatewayd.yaml: 
 mkdir -p "$(dirname "$rtu")"
 "$BIN/python" -m tools.sim --config "$MAP" --rtu "$rtu" >"$run/sim.log" 2>&1 &
 sim_pid=$!
-"$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log"; exit 1; }
+# Both wheel drives (CiA 402, nodes 2 and 3) in one process behind one slcan pty pair: bus can0 of the map.
+"$BIN/python" -m tools.sim.cia402 --slcan /tmp/gatewayd-demo/can0 --nodes 2,3 >"$run/drives.log" 2>&1 &
+drives_pid=$!
+"$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log" "$run/drives.log"; exit 1; }
 
 "$BIN/gatewayd" --config "$MAP" --control-socket "$sock" --log json >"$run/gatewayd.log" 2>&1 &
 gw_pid=$!
