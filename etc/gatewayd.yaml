@@ -1,5 +1,5 @@
-# The demo map: a conveyor PLC and a Yaskawa HC10 arm (Modbus TCP), two I/O modules on an RS-485 line, and the
-# robot's two CANopen wheel drives, all simulated (tools/sim) on loopback and pseudo-terminals.
+# The demo map: the battery's BMS on a UART, a conveyor PLC and a Yaskawa HC10 arm (Modbus TCP), two I/O modules
+# on an RS-485 line, and the robot's two CANopen wheel drives, all simulated (tools/sim) on loopback and ptys.
 #
 # Every key is documented in docs/config.md; the register maps are docs/devices/conveyor.md and
 # docs/devices/hc10.md. Addresses are ZERO-BASED Modbus protocol addresses (holding 10 is "40011" in manuals
@@ -31,8 +31,24 @@ buses:
   # drive watches it and stops by itself if gatewayd dies). On the robot: interface socketcan, channel can0; the
   # demo's drive simulator (python -m tools.sim.cia402) is a USB-CAN adapter speaking slcan on this pty.
   can0: {kind: canopen, interface: slcan, channel: /tmp/gatewayd-demo/can0, bitrate: 1000000, heartbeat: 100ms}
+  # The battery's BMS on a plain UART (JBD protocol, 9600 8N1). On the robot e.g. /dev/ttyS1 or a USB adapter's
+  # /dev/serial/by-id/... path; the demo's `python -m tools.sim.bms` puts a pseudo-terminal behind this path.
+  bms_uart: {kind: serial, device: /tmp/gatewayd-demo/bms, baudrate: 9600}
 
 devices:
+  # -- The battery: a 16-cell LiFePO4 pack behind a JBD BMS (docs/devices/bms.md). ------------------------
+  # gatewayd builds the segment bms_state itself (sensor_msgs/BatteryState plus cells, protections, FETs,
+  # balancing, the over-current alarm and the energy used); `gatewayctl dump bms` shows it as a table.
+  bms:
+    bus: bms_uart
+    protocol: jbd
+    poll: 1s
+    cells: 16
+    temperatures: 3
+    segment: bms_state
+    overcurrent: 60        # A
+    technology: life
+
   # -- The conveyor PLC: part sensors, belt drive, motor temperature, the packing handshake. -------------
   conveyor:
     bus: plc

@@ -44,7 +44,8 @@ def test_bounded_demo_shows_the_conveyor_and_cleans_up(demo_free) -> None:
     out = rc.stdout
     assert "device conveyor" in out and "conveyor_state (to_ros): GOOD" in out
     assert "belt_speed    1.2 m/s" in out  # the held setpoint reached the PLC and came back as actual speed
-    assert "5/5 devices good" in out  # conveyor, hc10, the two RS-485 modules and the CANopen wheels
+    assert "6/6 devices good" in out  # the BMS, conveyor, hc10, the two RS-485 modules and the CANopen wheels
+    assert "bms_state" in out and "cell" in out  # `gatewayctl dump bms` at the end shows the battery table
     assert "demo stopped" in out
 
 

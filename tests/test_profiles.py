@@ -318,7 +318,11 @@ def test_validate_expand_prints_a_map_that_parses_to_the_same_config(
     _, problems = validate(path.name)
     assert captured.err.splitlines() == [str(p) for p in problems]  # warnings go to stderr, not into the YAML
     data = yaml.safe_load(captured.out)
-    assert all("profile" not in device and "segments" in device for device in data["devices"].values())
+    # Protocol devices whose driver builds the segments (a BMS, CANopen drives) are written by their own keys.
+    built = ("jbd", "daly", "diff_drive", "cia402_drive")
+    assert all(("profile" not in device or device["profile"] in built) and
+               ("segments" in device or device.get("protocol") in built or device.get("profile") in built)
+               for device in data["devices"].values())
     assert same(loads(captured.out, "expanded.yaml"), load(path.name))
 
 

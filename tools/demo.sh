@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
-# `make demo`: simulated conveyor PLC, HC10 arm, RS-485 I/O modules and CANopen wheel drives, gatewayd on
-# etc/gatewayd.yaml, and a live
-# `gatewayctl dump conveyor --watch`. Ctrl-C (or DEMO_SECONDS running out) stops everything and removes the
-# map's segments, so no process or segment is left behind.
+# `make demo`: simulated BMS, conveyor PLC, HC10 arm, RS-485 I/O modules and CANopen wheel drives, gatewayd on
+# etc/gatewayd.yaml, and a live `gatewayctl dump conveyor --watch`. Ctrl-C (or DEMO_SECONDS running out) stops
+# everything and removes the map's segments, so no process or segment is left behind.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -10,7 +9,7 @@ MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
-sim_pid=""; gw_pid=""; hold_pid=""; drives_pid=""; rtu=/tmp/gatewayd-demo/rs485
+sim_pid=""; gw_pid=""; hold_pid=""; drives_pid=""; bms_pid=""; rtu=/tmp/gatewayd-demo/rs485
 
 cleanup() {
   trap - EXIT INT TERM
@@ -18,6 +17,7 @@ cleanup() {
   [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
   [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
   [ -n "$drives_pid" ] && kill -TERM "$drives_pid" 2>/dev/null && wait "$drives_pid" 2>/dev/null
+  [ -n "$bms_pid" ] && kill -TERM "$bms_pid" 2>/dev/null && wait "$bms_pid" 2>/dev/null
   "$BIN/gatewayctl" --config "$MAP" clean >/dev/null
   rmdir "$(dirname "$rtu")" 2>/dev/null
   echo "demo stopped; logs were in $run (removed)"
@@ -33,9 +33,14 @@ sim_pid=$!
 # Both wheel drives (CiA 402, nodes 2 and 3) in one process behind one slcan pty pair: bus can0 of the map.
 "$BIN/python" -m tools.sim.cia402 --slcan /tmp/gatewayd-demo/can0 --nodes 2,3 >"$run/drives.log" 2>&1 &
 drives_pid=$!
-"$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log" "$run/drives.log"; exit 1; }
+# The battery's JBD BMS on a pty behind bus bms_uart's device (docs/devices/bms.md); its battery model runs
+# 60x real time so the charge visibly falls.
+"$BIN/python" -m tools.sim.bms --protocol jbd --link /tmp/gatewayd-demo/bms --speed 60 >"$run/bms.log" 2>&1 &
+bms_pid=$!
+"$BIN/python" -m tools.wait_port --map "$MAP" --timeout 20 || { cat "$run/sim.log" "$run/drives.log" "$run/bms.log"; exit 1; }
 
-"$BIN/gatewayd" --config "$MAP" --control-socket "$sock" --log json >"$run/gatewayd.log" 2>&1 &
+# The BMS's energy counter keeps its state file in the run folder (on the robot: systemd's StateDirectory).
+STATE_DIRECTORY="$run" "$BIN/gatewayd" --config "$MAP" --control-socket "$sock" --log json >"$run/gatewayd.log" 2>&1 &
 gw_pid=$!
 for _ in $(seq 100); do
   "$BIN/gatewayctl" --config "$MAP" status --socket "$sock" >/dev/null 2>&1 && break
@@ -52,6 +57,7 @@ echo "gatewayd is running (pid $gw_pid). Showing 'gatewayctl dump conveyor --wat
 if [ "$DEMO_SECONDS" -gt 0 ]; then
   timeout --foreground "$DEMO_SECONDS" "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
   "$BIN/gatewayctl" --config "$MAP" status --socket "$sock"
+  "$BIN/gatewayctl" --config "$MAP" dump bms
 else
   "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
 fi

@@ -40,7 +40,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
-from gatewayd.model import Device, DeviceProtocol, Prim, Value
+from gatewayd.model import Device, DeviceProtocol, Prim, Scalar, Segment, Value
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
@@ -361,3 +361,66 @@ def _sdo(report: Report, node: MapNode, path: str, drives: dict[str, dict[str, V
         options[entry.name] = {"drive": role, "index": index, "subindex": subindex or 0,
                                "scale": 1.0 if scale is None else float(scale)}
     return tuple(polled), (options if ok else None)
+
+
+# -- writing a drive device back (`gatewayctl validate --expand`) -----------------------------------------------
+
+_DURATIONS = ("heartbeat", "heartbeat_timeout", "consumer_timeout", "event_timer", "inhibit", "boot_timeout")
+_NUMBERS = ("gear_ratio", "wheel_radius", "track_width", "max_wheel_speed", "max_speed")
+
+
+def render_device(device: Device) -> dict[str, Any]:
+    """A diff_drive or cia402_drive device as map YAML that parses back to an equal Device."""
+    from gatewayd.config.render import duration as format_duration
+
+    protocol = device.protocol
+    assert protocol is not None and protocol.kind in PROFILES
+    diff = protocol.kind == "diff_drive"
+    command, _, state = device.segments
+    out: dict[str, Any] = {"bus": device.bus, "profile": protocol.kind}
+    drives = protocol.option("drives")
+    assert isinstance(drives, dict)
+    if diff:
+        out["drives"] = {role: _drive_yaml(spec) for role, spec in drives.items()}
+    else:
+        out.update(_drive_yaml(drives["drive"]))
+    for key, value in protocol.options:
+        if key in _NUMBERS:
+            out[key] = value
+        elif key in _DURATIONS and isinstance(value, int | float):
+            out[key] = format_duration(float(value))
+        elif key in ("encoder_cpr", "mode"):
+            out[key] = value
+    if diff:
+        out["command"] = protocol.option("command")
+    out["prefix"] = command.name.removesuffix("_cmd")
+    out["deadman"] = format_duration(command.deadman or DEFAULT_DEADMAN)
+    out["poll"] = format_duration(device.poll)
+    out["stale_after"] = format_duration(state.stale_after or DEFAULT_STALE)
+    sdo = protocol.option("sdo")
+    if isinstance(sdo, dict) and sdo:
+        out["sdo"] = {name: _sdo_yaml(name, spec, state, diff) for name, spec in sdo.items()}
+    return out
+
+
+def _drive_yaml(spec: Value) -> dict[str, Any]:
+    assert isinstance(spec, dict)
+    out: dict[str, Any] = {"node": spec["node"]}
+    if spec.get("invert"):
+        out["invert"] = True
+    if "eds" in spec:
+        out["eds"] = spec["eds"]
+    return out
+
+
+def _sdo_yaml(name: str, spec: Value, state: Segment, diff: bool) -> dict[str, Any]:
+    assert isinstance(spec, dict)
+    field = state.field(name)
+    out: dict[str, Any] = {"index": spec["index"], "subindex": spec["subindex"], "scale": spec["scale"]}
+    if diff:
+        out["drive"] = spec["drive"]
+    if isinstance(field.type, Scalar):
+        out["type"] = field.type.prim.value
+    if field.unit is not None:
+        out["unit"] = field.unit
+    return out

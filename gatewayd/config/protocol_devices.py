@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gatewayd.config.checks import Sites
-from gatewayd.config.reading import Report, join
+from gatewayd.config.reading import Report
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import Device, StructType
 
@@ -63,14 +63,10 @@ def parse_protocol_device(
     if parser is None:
         report.error(node, path, f"devices on {kind} buses are not supported")
         return None
-    device = parser(report, name, node, path, kind, context)
-    if device is not None:  # the ROS mappings a driver's config module built itself are checked like the map's
-        from gatewayd.config.rosmap import check_default_mapping
-
-        for segment in device.segments:
-            if segment.ros is not None:
-                check_default_mapping(report, node, join(join(path, "segments"), segment.name), segment)
-    return device
+    # The ROS mappings these modules build themselves (BMS -> BatteryState, wheels -> JointState/Twist) are
+    # checked against rosbags' definitions by tests/test_protocol_ros_defaults.py, not at every load: that would
+    # import rosbags into the daemon for a check whose outcome does not depend on the map.
+    return parser(report, name, node, path, kind, context)
 
 
 def render_device(device: Device) -> dict[str, Any]:

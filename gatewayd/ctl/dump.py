@@ -1,4 +1,9 @@
-"""`gatewayctl dump`: a device's segments read straight from shared memory, as text or stable JSON."""
+"""`gatewayctl dump`: a device's segments read straight from shared memory, as text or stable JSON.
+
+A BMS (a jbd or daly device) is shown as a battery table instead of a field list: voltage, current, charge,
+temperatures, FETs, protections by name, the over-current alarm, energy, and every cell with the lowest and
+highest marked; its JSON entry adds a `bms` object with the same reading (docs/devices/bms.md).
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import sys
 import time
 from typing import Any
 
+from gatewayd.codecs.jbd import protection_names
 from gatewayd.errors import SegmentError
 from gatewayd.model import Device, Direction, Segment, Value
 from gatewayd.shm import client
@@ -58,7 +64,84 @@ def segment_state(segment: Segment) -> dict[str, Any]:
 
 def device_state(device: Device) -> dict[str, Any]:
     """A device in the documented `dump --json` shape, read straight from its segments."""
-    return {"device": device.name, "segments": {s.name: segment_state(s) for s in device.segments}}
+    state: dict[str, Any] = {"device": device.name, "segments": {s.name: segment_state(s) for s in device.segments}}
+    if device.protocol is not None and device.protocol.kind in BMS_PROTOCOLS:
+        state["protocol"] = device.protocol.kind
+        for seg in state["segments"].values():
+            if seg["fields"]:
+                seg["bms"] = bms_summary(seg["fields"])
+    return state
+
+
+# -- BMSs ------------------------------------------------------------------------------------------------------
+
+BMS_PROTOCOLS = ("jbd", "daly")
+SUPPLY_STATUS = ("UNKNOWN", "CHARGING", "DISCHARGING", "NOT_CHARGING", "FULL")  # sensor_msgs/BatteryState
+SUPPLY_HEALTH = ("UNKNOWN", "GOOD", "OVERHEAT", "DEAD", "OVERVOLTAGE", "UNSPEC_FAILURE", "COLD",
+                 "WATCHDOG_TIMER_EXPIRE", "SAFETY_TIMER_EXPIRE")
+TECHNOLOGY = ("UNKNOWN", "NIMH", "LION", "LIPO", "LIFE", "NICD", "LIMN")
+
+
+def _name(table: tuple[str, ...], code: Any) -> str:
+    return table[code] if isinstance(code, int) and 0 <= code < len(table) else f"code {code}"
+
+
+def bms_summary(fields: dict[str, Any]) -> dict[str, Any]:
+    """The readings a technician looks at first, decoded: names for codes and bits, each cell marked."""
+    v = {name: f["value"] for name, f in fields.items()}
+    low, high = v.get("cell_min_index"), v.get("cell_max_index")
+    cells = []
+    for i, volts in enumerate(v.get("cell_voltage") or []):
+        mark = "min" if i == low else "max" if i == high else None
+        balancing = bool((v.get("cell_balancing") or [])[i:i + 1] == [True])
+        cells.append({"cell": i + 1, "voltage": volts, "mark": mark, "balancing": balancing})
+    return {
+        "status": _name(SUPPLY_STATUS, v.get("power_supply_status")),
+        "health": _name(SUPPLY_HEALTH, v.get("power_supply_health")),
+        "technology": _name(TECHNOLOGY, v.get("power_supply_technology")),
+        "protection": protection_names(v["protection"]) if isinstance(v.get("protection"), int) else [],
+        "cells": cells,
+    }
+
+
+def _num(value: Any, digits: int, unit: str = "") -> str:
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return "n/a" if value in (None, "NaN") else str(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f}{(' ' + unit) if unit else ''}"
+
+
+def render_bms(name: str, seg: dict[str, Any]) -> list[str]:
+    """A BMS segment as a battery table (see the module docstring)."""
+    v = {k: f["value"] for k, f in seg["fields"].items()}
+    b = seg["bms"]
+    on = {True: "on", False: "OFF"}
+    alarm = (f"ALARM: |{_num(v['current'], 1, 'A')}| above {_num(v['overcurrent_limit'], 1, 'A')}"
+             if v["overcurrent"] else f"ok (limit {_num(v['overcurrent_limit'], 1, 'A')})"
+             if v["overcurrent_limit"] else "no limit set")
+    temps = ", ".join(_num(t, 1) for t in v["cell_temperature"])
+    lines = [
+        f"    voltage       {_num(v['voltage'], 2, 'V'):>10}     current {_num(v['current'], 2, 'A'):>9}     "
+        f"power {_num(v['power'], 1, 'W')}",
+        f"    charge        {_num(v['percentage'] * 100 if isinstance(v['percentage'], float) else None, 1, '%'):>10}"
+        f"     {_num(v['charge'], 2, 'Ah')} of {_num(v['capacity'], 2, 'Ah')} (design "
+        f"{_num(v['design_capacity'], 2, 'Ah')}), {v['cycles']} cycles",
+        f"    state         {b['status']}, health {b['health']}, {b['technology']}",
+        f"    temperature   {_num(v['temperature'], 1, 'degC'):>10}     sensors {temps} degC",
+        f"    FETs          charge {on.get(v['charge_fet'], '?')}, discharge {on.get(v['discharge_fet'], '?')}",
+        f"    protection    {', '.join(b['protection']) or 'none'}",
+        f"    over-current  {alarm}",
+        f"    energy used   {_num(v['energy_today'], 1, 'Wh')} today, {_num(v['energy_total'], 1, 'Wh')} since install",
+        f"    cells         min {_num(v['cell_min'], 3, 'V')}, max {_num(v['cell_max'], 3, 'V')}, delta "
+        f"{_num(v['cell_delta'] * 1000 if isinstance(v['cell_delta'], float) else None, 0, 'mV')}",
+    ]
+    for cell in b["cells"]:
+        notes = [n for n in (cell["mark"] and f"<- {cell['mark']}", cell["balancing"] and "balancing") if n]
+        lines.append(f"      cell {cell['cell']:>2}   {_num(cell['voltage'], 3, 'V')}  {'  '.join(notes)}".rstrip())
+    if v.get("location") or v.get("serial_number"):
+        lines.append(f"    location      {v.get('location') or '-'}, serial number {v.get('serial_number') or '-'}")
+    return lines
 
 
 def _fmt(value: Any) -> str:
@@ -87,6 +170,9 @@ def render(state: dict[str, Any]) -> str:
         if not seg["layout_ok"]:
             head += "  [LAYOUT MISMATCH: the segment was not written by this map]"
         lines.append(head)
+        if "bms" in seg:
+            lines += render_bms(name, seg)
+            continue
         width = max((len(f) for f in seg["fields"]), default=0)
         for field, fv in seg["fields"].items():
             unit = f" {fv['unit']}" if fv["unit"] else ""
@@ -111,13 +197,26 @@ def run(device: Device, *, as_json: bool, watch: bool, interval: float) -> int:
         time.sleep(interval)  # --watch: a synchronous CLI loop until Ctrl-C
 
 
+def _scalars(counters: dict[str, Any]) -> str:
+    """A driver's counters on one line: `name value` for each number, text or list (nested objects skipped)."""
+    shown = []
+    for key, value in counters.items():
+        if isinstance(value, list):
+            value = ", ".join(map(str, value)) or "none"
+        if not isinstance(value, dict):
+            shown.append(f"{key.replace('_', ' ')} {value}")
+    return ", ".join(shown)
+
+
 def print_status(status: dict[str, Any]) -> None:
     """The human form of the daemon's status reply."""
     print(f"gatewayd: {status['summary']} (map {status['map']}, up {status['uptime_s']} s)")
     for name, bus in status["buses"].items():
         print(f"  bus {name} ({bus['kind']}): {'up' if bus['up'] else 'DOWN'}, connects {bus['connects']}, "
               f"reconnects {bus['reconnects']}, failures {bus['failures']}")
-        if "traffic" in bus:
+        if "traffic" in bus and "utilisation" not in bus["traffic"]:  # a serial or CAN line's own counters
+            print(f"    traffic: {_scalars(bus['traffic'])}")
+        elif "traffic" in bus:
             t = bus["traffic"]
             per_unit = ", ".join(f"unit {u}: {n}" for u, n in t["timeouts"].items()) or "none"
             print(f"    utilisation {t['utilisation'] * 100:.1f} %, {t['transactions_per_s']:g} transactions/s, "
@@ -131,6 +230,8 @@ def print_status(status: dict[str, Any]) -> None:
               f"{dev['refused']})")
         if dev["last_error"]:
             print(f"    last error: {dev['last_error']}")
+        if dev.get("driver"):
+            print(f"    driver: {_scalars(dev['driver'])}")
         for seg_name, seg in dev["segments"].items():
             extra = []
             if seg.get("error"):

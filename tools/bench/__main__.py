@@ -28,6 +28,7 @@ BENCHMARKS = {
     "rtu": "tools.bench.rtu",
     "can": "tools.bench.can",
     "canopen": "tools.bench.canopen",
+    "bms": "tools.bench.bms",
 }
 
 
