@@ -1,11 +1,11 @@
 """Daemon memory: VmRSS of gatewayd running the demo map, after warm-up, vs a bare import of its libraries.
 
-One repetition: the demo's simulators (`python -m tools.sim`, free ports), a copy of etc/gatewayd.yaml with
-those ports and segment names made unique, gatewayd on it; once every device has polled for the warm-up and a
-command went through (as the demo's held setpoint does), VmRSS is sampled a few times and the last sample
-kept. Baseline: a `python -c "import pymodbus, structlog, yaml, posix_ipc"` process, the floor any daemon
-built on these libraries starts from. PSS (shared pages divided among their users) and the peak (VmHWM) are
-noted alongside.
+One repetition: the demo's simulators (`python -m tools.sim` on free ports, the CANopen drives and the BMS on
+ptys), a copy of etc/gatewayd.yaml with those ports and paths and segment names made unique, gatewayd on it;
+once every device has polled for the warm-up and a command went through (as the demo's held setpoint does),
+VmRSS is sampled a few times and the last sample kept. Baseline: a process that only imports pymodbus,
+structlog, yaml, posix_ipc, serial, can and canopen, the floor any daemon built on these libraries starts from.
+PSS (shared pages divided among their users) and the peak (VmHWM) are noted alongside.
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from tools.bench.common import REPO, Figure, Stat, child, pss_kb, ratios, read_l
 
 TARGET_MB = 60.0
 DEMO_MAP = REPO / "etc" / "gatewayd.yaml"
-BARE_IMPORT = "import pymodbus, structlog, yaml, posix_ipc, sys; print('ready', flush=True); sys.stdin.read()"
+BARE_IMPORT = ("import pymodbus, structlog, yaml, posix_ipc, serial, can, canopen, sys; print('ready', flush=True); "
+               "sys.stdin.read()")
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,13 +46,19 @@ FULL = Plan(reps=3, warmup_polls=50, samples=10)
 QUICK = Plan(reps=1, warmup_polls=5, samples=2)
 
 
-def demo_copy(ports: dict[str, int], rtu: str, sfx: str) -> str:
+def demo_copy(ports: dict[str, int], rtu: str, sfx: str, tmp: Path | None = None) -> str:
     """The demo map as YAML text: TCP buses on the simulators' ports, the RS-485 line on the simulator's pty,
-    and segment names made unique (`_<sfx>` on explicit segments, `<sfx>_` added to a profile's prefix)."""
+    the CAN bus and the BMS UART on their simulators' ptys in `tmp`, and segment names made unique (`_<sfx>` on
+    explicit segments, `<sfx>_` added to a profile's prefix)."""
     data: Any = yaml.safe_load(DEMO_MAP.read_text())
+    folder = tmp or Path(rtu).parent
     for name, bus in data["buses"].items():
         if bus["kind"] == "modbus_rtu":
             bus["device"] = rtu
+        elif bus["kind"] == "canopen":
+            bus["channel"] = str(folder / "can0")
+        elif bus["kind"] == "serial":
+            bus["device"] = str(folder / "bms")
         elif name == "plc":
             bus["port"] = ports["conveyor"]
         elif name == "arm":
@@ -59,6 +66,10 @@ def demo_copy(ports: dict[str, int], rtu: str, sfx: str) -> str:
     for device in data["devices"].values():
         if "segments" in device:
             device["segments"] = {f"{name}_{sfx}": seg for name, seg in device["segments"].items()}
+        elif "protocol" in device:  # the BMS: one segment, named by `segment:`
+            device["segment"] = f"{device.get('segment', 'bms_state')}_{sfx}"
+        elif device.get("profile") == "diff_drive":
+            device["prefix"] = f"{device.get('prefix', 'wheel')}_{sfx}"
         else:
             device["prefix"] = f"{device.get('prefix', '')}{sfx}_"
     return yaml.safe_dump(data, sort_keys=False)
@@ -90,7 +101,7 @@ async def measure_daemon(tmp: Path, ports: dict[str, int], plan: Plan) -> tuple[
     """(VmRSS kB, Pss kB, VmHWM kB) of gatewayd on a demo copy after warm-up."""
     sfx = suffix()
     map_path = tmp / f"{sfx}.yaml"
-    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx))
+    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp))
     config = load(map_path)
     socket = str(tmp / f"{sfx}.sock")
     log = open(tmp / f"{sfx}.log", "wb")  # noqa: SIM115 - closed below, after the child is gone
@@ -141,8 +152,15 @@ async def run(quick: bool) -> list[Figure]:
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-rss-") as tmpdir:
         tmp = Path(tmpdir)
         rtu = str(tmp / "rs485")
-        async with child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", rtu) as sims:
+        async with (
+            child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", rtu) as sims,
+            child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
+            child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms")) as bms,
+        ):
             ports = await start_sims(sims)
+            for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
+                while await read_line(proc, 30.0, what) != "ready":
+                    pass
             for _ in range(plan.reps):
                 r, p, h = await measure_daemon(tmp, ports, plan)
                 rss.append(r / 1024)
@@ -156,6 +174,6 @@ async def run(quick: bool) -> list[Figure]:
         note += f", PSS {Stat.of(pss).median:.1f} MB"
     return [
         Figure("rss", "gatewayd VmRSS, demo map", "MB", value, Stat.of(base),
-               "python -c 'import pymodbus, structlog, yaml, posix_ipc'", ratios(rss, base),
+               "python -c 'import pymodbus, structlog, yaml, posix_ipc, serial, can, canopen'", ratios(rss, base),
                f"< {TARGET_MB:g} MB", value.median < TARGET_MB, note),
     ]
