@@ -47,6 +47,9 @@ log = structlog.get_logger()
 
 REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
 MISSES_FOR_COMM_LOST = 3  # consecutive timeouts / bad frames before the device counts as lost
+# How often segments are checked for a peer's unlink or truncation (a stat and two fstats each). Fast-polled
+# sample devices (a BMS at 10 Hz) would otherwise spend a good part of their per-cycle cost on it.
+CHECK_EVERY = 0.25
 PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
 
 
@@ -148,6 +151,7 @@ class SampleDeviceTask:
         self._background: set[asyncio.Task[None]] = set()
         self._pack_failed: set[int] = set()
         self._last_start = 0.0
+        self._checked_at = 0.0
         self.last_beat = time.monotonic()
         self._log = log.bind(device=device.name)
 
@@ -205,10 +209,13 @@ class SampleDeviceTask:
 
     async def _maintain(self) -> None:
         now = time.monotonic()
+        check = now - self._checked_at >= CHECK_EVERY
+        if check:
+            self._checked_at = now
         for slot in self._slots:
             if slot.shm is None and now - slot.failed_at >= REOPEN_AFTER:
                 self._open(slot)
-            if slot.shm is None:
+            if slot.shm is None or not (check or slot.shm.created):
                 continue
             try:
                 if slot.shm.check():
