@@ -42,6 +42,7 @@ from gatewayd.model import (
     Time,
     Value,
     WriteFc,
+    ZenohSettings,
     type_name,
 )
 
@@ -71,6 +72,8 @@ def render_map(config: Config) -> str:
         data["types"] = {t.name: _struct(t) for t in config.types}
     data["buses"] = {b.name: _bus(b) for b in config.buses}
     data["devices"] = {d.name: _device(d) for d in config.devices}
+    if config.zenoh is not None:
+        data["zenoh"] = _zenoh(config.zenoh)
     body = yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=10_000, allow_unicode=True)
     return HEADER + body
 
@@ -124,6 +127,18 @@ def _bus(bus: Bus) -> _Flow:
     if bus.rs485 != Rs485():
         out["rs485"] = _rs485(bus.rs485)
     out["backoff"] = backoff
+    return out
+
+
+def _zenoh(z: ZenohSettings) -> dict[str, Any]:
+    out: dict[str, Any] = {"mode": z.mode, "connect": list(z.connect), "listen": list(z.listen)}
+    r = z.ros2
+    out["ros2"] = False if r is None else _Flow(domain_id=r.domain_id, node=r.node, namespace=r.namespace,
+                                                 distro=r.distro, attachment=r.attachment)
+    if z.robot is not None:
+        out["fleet"] = _Flow(robot=z.robot)
+    if z.config is not None:
+        out["config"] = z.config
     return out
 
 

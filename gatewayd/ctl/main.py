@@ -19,7 +19,7 @@ from gatewayd.ctl import doctor, dump, write
 from gatewayd.ctl.control_client import request
 from gatewayd.defaults import EX_CONFIG, config_path
 from gatewayd.errors import ConfigError, GatewayError, Problem
-from gatewayd.model import Config
+from gatewayd.model import Config, ZenohSettings
 
 EX_USAGE = 64
 EX_UNAVAILABLE = 69
@@ -129,8 +129,43 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _remote_settings(args: argparse.Namespace) -> ZenohSettings:
+    """How `--remote` reaches the zenoh network: `--connect`, else the map's `zenoh:` section, else 127.0.0.1."""
+    if args.connect:
+        return ZenohSettings(connect=tuple(args.connect))
+    try:
+        config = _load(args)
+    except ConfigError:
+        return ZenohSettings()
+    return config.zenoh or ZenohSettings()
+
+
+def _remote(args: argparse.Namespace, what: str) -> int:
+    """`--remote ROBOT dump DEVICE` / `status`: the robot's answer over zenoh, shown as locally."""
+    from gatewayd.ctl import remote
+
+    settings = _remote_settings(args)
+    try:
+        if what == "dump":
+            state = remote.dump(settings, args.remote, args.device)
+        else:
+            state = remote.status(settings, args.remote)
+    except remote.RemoteError as exc:
+        print(f"gatewayctl: {exc}", file=sys.stderr)
+        return EX_UNAVAILABLE
+    if args.json:
+        print(json.dumps(state, indent=None if what == "dump" else 2))
+    elif what == "dump":
+        print(dump.render(state))
+    else:
+        dump.print_status(state)
+    return 0
+
+
 def cmd_dump(args: argparse.Namespace) -> int:
     """Show a device's segments: fields with values and units, quality, age, sequence."""
+    if args.remote:
+        return _remote(args, "dump")
     config = _load(args)
     try:
         device = config.device(args.device)
@@ -143,6 +178,8 @@ def cmd_dump(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     """Ask the running daemon for its per-device picture over the control socket."""
+    if args.remote:
+        return _remote(args, "status")
     socket = args.socket
     if socket is None:
         socket = _load(args).gateway.control_socket
@@ -185,6 +222,9 @@ def parser() -> argparse.ArgumentParser:
     """The command line of `gatewayctl`: one subcommand per job."""
     p = argparse.ArgumentParser(prog="gatewayctl", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--config", "-c", help="device map (default $GATEWAYD_CONFIG or /etc/gatewayd/gatewayd.yaml)")
+    p.add_argument("--remote", metavar="ROBOT", help="dump/status: ask ROBOT's gatewayd over zenoh (fleet.robot)")
+    p.add_argument("--connect", action="append", metavar="LOCATOR",
+                   help="with --remote: the zenoh router (default: the map's zenoh.connect, else tcp/127.0.0.1:7447)")
     sub = p.add_subparsers(dest="command", required=True)
 
     def add(name: str, fn: Callable[[argparse.Namespace], int], help: str) -> argparse.ArgumentParser:

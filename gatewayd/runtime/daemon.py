@@ -8,7 +8,7 @@ import os
 import signal
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import structlog
 
@@ -20,6 +20,9 @@ from gatewayd.model import Config
 from gatewayd.runtime.control import ControlServer
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
+
+if TYPE_CHECKING:
+    from gatewayd.zenoh.publisher import ZenohPublisher
 
 STALL_LIMIT = 2.0  # seconds the loop may lag before the watchdog stops being fed
 
@@ -38,7 +41,8 @@ class Daemon:
 
     def __init__(self, config: Config, path: str, control_socket: str | None = None) -> None:
         self.path = path
-        self.gateway = Gateway(config)
+        self.zenoh = self._zenoh(config)
+        self.gateway = Gateway(config, observer=self.zenoh.observe if self.zenoh is not None else None)
         self._socket = control_socket or config.gateway.control_socket
         self._notify = Notifier()
         self._stop = asyncio.Event()
@@ -46,12 +50,28 @@ class Daemon:
         self._reloading: asyncio.Task[None] | None = None
         self._control: ControlServer | None = None
 
+    def _zenoh(self, config: Config) -> ZenohPublisher | None:
+        if config.zenoh is None:
+            return None
+        from gatewayd.zenoh.publisher import ZenohPublisher  # zenoh is imported only by maps that enable it
+
+        return ZenohPublisher(config, status=self.status)
+
+    def status(self) -> dict[str, Any]:
+        """What `gatewayctl status` shows (also answered over zenoh for `--remote`)."""
+        status = self.gateway.status()
+        if self.zenoh is not None:
+            status["zenoh"] = self.zenoh.status()
+        return status
+
     async def run(self) -> int:
         """Start, serve until SIGTERM/SIGINT, stop with safe values; the exit status."""
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGTERM, self._stop.set)
         loop.add_signal_handler(signal.SIGINT, self._stop.set)
         loop.add_signal_handler(signal.SIGHUP, self._on_hup)
+        if self.zenoh is not None:
+            await self.zenoh.start()  # opens its session on its own thread: a missing router delays nothing
         await self.gateway.start()
         await self._start_control()
         for name, error in self.gateway.failed_segments():
@@ -67,6 +87,8 @@ class Daemon:
         if self._reloading is not None:
             await asyncio.gather(self._reloading, return_exceptions=True)
         await self.gateway.stop()
+        if self.zenoh is not None:
+            await self.zenoh.stop()  # after the safe stop: ROS sees the node leave at once
         if self._control is not None:
             await self._control.close()
         self._notify.close()
@@ -87,7 +109,7 @@ class Daemon:
     def _handle(self, request: dict[str, Any]) -> dict[str, Any]:
         cmd = request.get("cmd")
         if cmd == "status":
-            return {"ok": True, "status": self.gateway.status(), "pid": os.getpid(), "loop_lag_ms":
+            return {"ok": True, "status": self.status(), "pid": os.getpid(), "loop_lag_ms":
                     round(self._lag * 1000, 2)}
         if cmd == "ping":
             return {"ok": True}
@@ -106,6 +128,10 @@ class Daemon:
                       problems=[str(p) for p in problems if not p.warning])
         else:
             await self.gateway.reload(config)
+            if self.zenoh is not None:
+                await self.zenoh.reload(config)
+            elif config.zenoh is not None:
+                log.warning("the map's new zenoh: section takes effect at the next restart")
         self._notify.send(READY="1", STATUS=self.gateway.summary())
 
     async def _health(self) -> None:

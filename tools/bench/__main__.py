@@ -29,6 +29,7 @@ BENCHMARKS = {
     "can": "tools.bench.can",
     "canopen": "tools.bench.canopen",
     "bms": "tools.bench.bms",
+    "zenoh": "tools.bench.zenoh",
 }
 
 
