@@ -29,8 +29,18 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy
 
-unit: venv deps
-	$(BIN)/pytest -q
+# An older eclipse-zenoh 1.x in a venv of its own, for tests/test_zenoh_crossversion.py (the ROS side of an
+# rmw_zenoh release pinned to an older zenoh talks to ours); the test skips and says so if it cannot install.
+OLD_ZENOH ?= 1.7.2
+ZENOH_OLD_VENV := .venv-zenoh-$(OLD_ZENOH)
+$(ZENOH_OLD_VENV)/.installed:
+	( test -x $(ZENOH_OLD_VENV)/bin/python || $(PYTHON) -m venv $(ZENOH_OLD_VENV) ) && \
+	  $(ZENOH_OLD_VENV)/bin/pip install -q 'eclipse-zenoh==$(OLD_ZENOH)' && touch $@ || \
+	  echo "make: eclipse-zenoh $(OLD_ZENOH) did not install; the cross-version test will skip" >&2
+
+unit: venv deps $(ZENOH_OLD_VENV)/.installed
+	GATEWAYD_OLD_ZENOH_PYTHON=$$(test -f $(ZENOH_OLD_VENV)/.installed && echo $(CURDIR)/$(ZENOH_OLD_VENV)/bin/python) \
+	  $(BIN)/pytest -q
 
 test: lint typecheck unit
 

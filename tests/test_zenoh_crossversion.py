@@ -1,12 +1,10 @@
 """Cross-version: an older eclipse-zenoh 1.x as the router and ROS side, gatewayd's publisher on ours.
 
 rmw_zenoh's current releases pin zenoh 1.8.0; the nearest wheel, 1.7.2, stands in for it (1.4.0 for older
-Jazzy snapshots). The old side runs in its own interpreter (a separate venv), so the test needs one:
-`GATEWAYD_OLD_ZENOH_PYTHON=/path/to/venv/bin/python` with `eclipse-zenoh==1.7.2` installed there, e.g.
-
-    python3 -m venv /tmp/zold && /tmp/zold/bin/pip install 'eclipse-zenoh==1.7.2'
-
-Skipped without it. The old side is a router (peers_failover_brokering off, as rmw_zenohd) that also
+Jazzy snapshots). The old side runs in its own interpreter (a separate venv): `make test` builds
+`.venv-zenoh-1.7.2` and sets `GATEWAYD_OLD_ZENOH_PYTHON` to its python (`make test OLD_ZENOH=1.4.0` for another
+release). Skipped, saying so, when that venv could not be built. The old side is a router
+(peers_failover_brokering off, as rmw_zenohd) that also
 subscribes to the graph and to the data key, and prints what it got as JSON; this test checks that with the
 ROS-side rules of test_zenoh_wire.py and rosbags.
 """
