@@ -12,34 +12,25 @@ commands, writes) is gatewayd/runtime/outputs.py.
 from __future__ import annotations
 
 import asyncio
-import math
 import struct
 import time
-from collections.abc import Awaitable, Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import structlog
 
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest, plan_reads
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
+from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, TransportError
 from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Table, Value
+from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.runtime.outputs import Outputs
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
-from gatewayd.shm.segment import Segment as ShmSegment
-
-Observer = Callable[[ShmSegment], None]
 
 log = structlog.get_logger()
 
 
-def _wake(waker: asyncio.Future[None]) -> None:
-    if not waker.done():
-        waker.set_result(None)
-
-
-REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
 MISSES_FOR_COMM_LOST = 3  # consecutive unanswered (or corrupt) requests before a device counts as lost
 
 
@@ -53,7 +44,6 @@ class DeviceTask:
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
-        self._shm_settings = shm
         self._slots = [Slot.of(s) for s in device.segments]
         to_ros_fields = [f for s in device.segments if s.direction is Direction.TO_ROS for f in s.fields]
         self._plan = plan_reads(to_ros_fields, max_gap=device.max_gap)
@@ -68,14 +58,15 @@ class DeviceTask:
         self._misses = 0  # consecutive timeouts / corrupt replies
         self._looked = False  # whether this cycle already looked at the command segments
         self._deadline = 0.0  # when this device's next poll is due (orders turns on a shared line)
-        self._stop = asyncio.Event()
-        self._waker: asyncio.Future[None] | None = None
         self._last_start = 0.0
         self.last_beat = time.monotonic()  # end of the last cycle, for the watchdog
         self._log = log.bind(device=device.name)
         self._restorers = {s.name: tuple(f.name for f in s.fields if f.restores_outputs)
                            for s in device.segments if any(f.restores_outputs for f in s.fields)}
         self._restorer_seen: dict[tuple[str, str], bool] = {}
+        self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
+        self._guard = self._segments.guard
+        self._grid = Grid(device.poll, self.stats)
         self._outputs = Outputs(device, self._slots, self.stats, self._send, self._guard, self._log)
 
     @property
@@ -87,49 +78,17 @@ class DeviceTask:
 
     def open_segments(self) -> None:
         """Create or attach every segment; a segment that fails is reported and retried, the rest carry on."""
-        for slot in self._slots:
-            if slot.shm is None:
-                self._open(slot)
-
-    def _open(self, slot: Slot) -> None:
-        handle = ShmSegment(slot.layout, slot.segment.direction, self._shm_settings)
-        handle.observer = self.observer
-        try:
-            handle.open()
-        except SegmentError as exc:
-            if slot.error != str(exc):
-                self._log.error("segment failed", segment=slot.segment.name, error=str(exc))
-            slot.error, slot.failed_at = str(exc), time.monotonic()
-            return
-        if slot.error is not None:
-            self._log.info("segment recovered", segment=slot.segment.name)
-        slot.shm, slot.error = handle, None
-
-    def _lose(self, slot: Slot, exc: SegmentError) -> None:
-        """A segment stopped working mid-run: close it, report it, retry it later; the device carries on."""
-        self._log.error("segment lost", segment=slot.segment.name, error=str(exc))
-        if slot.shm is not None:
-            slot.shm.close()
-        slot.shm, slot.error, slot.failed_at = None, str(exc), time.monotonic()
-
-    async def _guard(self, slot: Slot, op: Awaitable[Any]) -> Any:
-        try:
-            return await op
-        except SegmentError as exc:
-            self._lose(slot, exc)
-            return None
+        self._segments.open_all()
 
     def adopt(self, old: DeviceTask) -> None:
         """Take over what the task this one replaces holds: open segments with the same layout and, where the
         segment and the link are unchanged, its command state (so a reload neither re-sends safe values nor
         forgets a standing command)."""
         same_link = old.link is self.link
-        by_name = {s.segment.name: s for s in old._slots}
+        by_name = self._segments.take_over(old._slots)
         carried = True
         for slot in self._slots:
             prev = by_name.get(slot.segment.name)
-            if prev is not None and prev.shm is not None and prev.layout == slot.layout:
-                slot.shm, prev.shm = prev.shm, None
             if slot.tracker is None:
                 continue
             if same_link and prev is not None and prev.segment == slot.segment and prev.tracker is not None:
@@ -140,62 +99,22 @@ class DeviceTask:
             self._restore = old._restore
 
     async def _maintain(self) -> None:
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.shm is None and now - slot.failed_at >= REOPEN_AFTER:
-                self._open(slot)
-            if slot.shm is None:
-                continue
-            try:
-                if slot.shm.check():
-                    self._log.warning("segment re-created", segment=slot.segment.name)
-                    if slot.tracker is not None:
-                        slot.tracker.rebaseline()
-                if slot.tracker is not None and slot.shm.created:
-                    # A fresh command segment starts out holding the safe values the device gets first.
-                    seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}
-                    await slot.shm.seed(slot.layout.pack(seed))
-            except SegmentError as exc:
-                self._lose(slot, exc)
+        await self._segments.maintain()
 
     # -- the loop -----------------------------------------------------------------------------------------
 
     def request_stop(self) -> None:
         """Finish the current cycle, then return from run() (a cycle is never cut in the middle)."""
-        self._stop.set()
-        if self._waker is not None:
-            _wake(self._waker)
+        self._grid.request_stop()
 
     async def run(self) -> None:
         """Poll at `device.poll` on a fixed grid: a late cycle skips missed slots, it never drifts."""
-        loop = asyncio.get_running_loop()
-        period = self.device.poll
-        due = loop.time()
         with structlog.contextvars.bound_contextvars(device=self.device.name):
-            watcher = asyncio.create_task(self._watch_freshness(), name=f"fresh:{self.device.name}")
+            watcher = asyncio.create_task(self._segments.watch_freshness(), name=f"fresh:{self.device.name}")
             try:
-                while not self._stop.is_set():
-                    await self.cycle(deadline=due + period)
-                    due += period
-                    now = loop.time()
-                    if due <= now:
-                        missed = math.floor((now - due) / period) + 1
-                        self.stats.overruns += missed
-                        due += missed * period
-                    await self._sleep(loop, due - now)
+                await self._grid.run(lambda due: self.cycle(deadline=due))
             finally:
                 watcher.cancel()
-
-    async def _sleep(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
-        """Until the next slot of the grid, or a stop request (a timer and a future: no task per cycle)."""
-        waker: asyncio.Future[None] = loop.create_future()
-        self._waker = waker
-        timer = loop.call_later(delay, _wake, waker)
-        try:
-            await waker
-        finally:
-            timer.cancel()
-            self._waker = None
 
     async def cycle(self, deadline: float | None = None) -> None:
         """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried.
@@ -305,50 +224,10 @@ class DeviceTask:
         if self.state is not quality:
             self._log.error("device failed", quality=quality.name, error=str(exc))
         self.state = quality
-        for slot in self._slots:
-            if slot.segment.direction is Direction.TO_ROS and slot.shm is not None:
-                slot.quality = quality
-                await self._guard(slot, slot.shm.set_quality(quality))
+        await self._segments.set_to_ros(quality)
 
     async def _touch(self) -> None:
-        """Heartbeat every segment this cycle left untouched (a publish or report already carried a fresh
-        one); STALE where a sample outlived stale_after; command segments follow the device's state."""
-        await self._mark_stale(time.monotonic())
-        for slot in self._slots:
-            written, slot.written = slot.written, False
-            if slot.shm is None:
-                continue
-            if slot.tracker is not None and slot.quality is not self.state:
-                slot.quality = self.state
-                await self._guard(slot, slot.shm.set_quality(self.state))
-            elif not written:
-                await self._guard(slot, slot.shm.heartbeat())
-
-    async def _watch_freshness(self) -> None:
-        """Mark a to_ros segment STALE as soon as its sample outlives stale_after, even mid-request: a poll
-        stuck in a slow request must not leave GOOD on data older than the map allows. Sleeps until the
-        earliest moment a GOOD sample could turn stale, so a healthy device costs one wake-up per stale_after."""
-        limits = {s.name: self.device.stale_after(s) for s in self.device.segments if s.direction is Direction.TO_ROS}
-        if not limits:
-            return
-        shortest = min(limits.values())
-        while True:
-            now = time.monotonic()
-            due = [slot.last_good + limits[slot.segment.name] for slot in self._slots
-                   if slot.quality is Quality.GOOD and slot.segment.name in limits]
-            await asyncio.sleep(max(0.005, min(due) - now + 0.001) if due else shortest)
-            await self._mark_stale(time.monotonic())
-
-    async def _mark_stale(self, now: float) -> None:
-        for slot in self._slots:
-            if (
-                slot.shm is not None
-                and slot.segment.direction is Direction.TO_ROS
-                and slot.quality is Quality.GOOD
-                and now - slot.last_good > self.device.stale_after(slot.segment)
-            ):
-                slot.quality = Quality.STALE
-                await self._guard(slot, slot.shm.set_quality(Quality.STALE))
+        await self._segments.touch(self.state)
 
     # -- device -> ROS ------------------------------------------------------------------------------------
 
@@ -416,20 +295,11 @@ class DeviceTask:
             except (GatewayError, TimeoutError) as exc:
                 self._log.error("SAFE VALUES NOT WRITTEN at stop: the device keeps its last command",
                                 error=str(exc) or "timed out")
-        for slot in self._slots:
-            if slot.shm is not None:
-                if slot.segment.direction is Direction.TO_ROS:
-                    await self._guard(slot, slot.shm.set_quality(Quality.COMM_LOST))
-                if slot.shm is not None:
-                    slot.shm.close()
-                slot.shm = None
+        await self._segments.close_all(mark_lost=True)
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (used when a reload replaces us)."""
-        for slot in self._slots:
-            if slot.shm is not None:
-                slot.shm.close()
-                slot.shm = None
+        self._segments.close_now()
 
     def status(self) -> dict[str, Any]:
         """A JSON-ready picture of this device for the control socket."""

@@ -13,7 +13,8 @@ import structlog
 from gatewayd import drivers
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
-from gatewayd.runtime.device import DeviceTask, Observer
+from gatewayd.runtime.device import DeviceTask
+from gatewayd.runtime.keeper import Observer
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.sampled import SampleDeviceTask, SampleLink
 from gatewayd.types import RegisterDriver, SampleBus

@@ -23,7 +23,6 @@ named commands. This task owns the rest, exactly as `DeviceTask` does for regist
 from __future__ import annotations
 
 import asyncio
-import math
 import struct
 import time
 from collections.abc import Mapping
@@ -36,26 +35,19 @@ from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
 from gatewayd.runtime.commands import CommandTracker
-from gatewayd.runtime.device import Observer
+from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import LinkDown, LinkStats
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
-from gatewayd.shm.segment import Segment as ShmSegment
 from gatewayd.types import SampleBus, SampleDriver
 
 log = structlog.get_logger()
 
-REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
 MISSES_FOR_COMM_LOST = 3  # consecutive timeouts / bad frames before the device counts as lost
 # How often segments are checked for a peer's unlink or truncation (a stat and two fstats each). Fast-polled
 # sample devices (a BMS at 10 Hz) would otherwise spend a good part of their per-cycle cost on it.
 CHECK_EVERY = 0.25
 PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
-
-
-def _wake(waker: asyncio.Future[None]) -> None:
-    if not waker.done():
-        waker.set_result(None)
 
 
 class SampleLink:
@@ -122,7 +114,6 @@ class SampleDeviceTask:
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
-        self._shm_settings = shm
         self._timeout = device.timeout if device.timeout is not None else timeout
         self._slots: list[Slot] = []
         self._values: list[dict[str, Value]] = []
@@ -145,8 +136,6 @@ class SampleDeviceTask:
         self._backoff = Backoff(link.bus.backoff_min, link.bus.backoff_max)
         self._retry_at = 0.0
         self._misses = 0
-        self._stop = asyncio.Event()
-        self._waker: asyncio.Future[None] | None = None
         self._flushing: set[int] = set()
         self._background: set[asyncio.Task[None]] = set()
         self._pack_failed: set[int] = set()
@@ -154,6 +143,10 @@ class SampleDeviceTask:
         self._checked_at = 0.0
         self.last_beat = time.monotonic()
         self._log = log.bind(device=device.name)
+        self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
+        self._guard = self._segments.guard
+        self._lose = self._segments.lose
+        self._grid = Grid(device.poll, self.stats)
 
     @property
     def slots(self) -> tuple[Slot, ...]:
@@ -164,47 +157,17 @@ class SampleDeviceTask:
 
     def open_segments(self) -> None:
         """Create or attach every segment; one that fails is reported and retried, the rest carry on."""
-        for slot in self._slots:
-            if slot.shm is None:
-                self._open(slot)
-
-    def _open(self, slot: Slot) -> None:
-        handle = ShmSegment(slot.layout, slot.segment.direction, self._shm_settings)
-        handle.observer = self.observer
-        try:
-            handle.open()
-        except SegmentError as exc:
-            if slot.error != str(exc):
-                self._log.error("segment failed", segment=slot.segment.name, error=str(exc))
-            slot.error, slot.failed_at = str(exc), time.monotonic()
-            return
-        if slot.error is not None:
-            self._log.info("segment recovered", segment=slot.segment.name)
-        slot.shm, slot.error = handle, None
-
-    def _lose(self, slot: Slot, exc: SegmentError) -> None:
-        self._log.error("segment lost", segment=slot.segment.name, error=str(exc))
-        if slot.shm is not None:
-            slot.shm.close()
-        slot.shm, slot.error, slot.failed_at = None, str(exc), time.monotonic()
-
-    async def _guard(self, slot: Slot, op: Any) -> Any:
-        try:
-            return await op
-        except SegmentError as exc:
-            self._lose(slot, exc)
-            return None
+        self._segments.open_all()
 
     def adopt(self, old: SampleDeviceTask) -> None:
         """Take over the open segments (same layout) and, on the same bus, the command state of the task this
         one replaces on a reload; the driver itself starts afresh (its settings may have changed)."""
-        same_link = old.link is self.link
-        by_name = {s.segment.name: s for s in old._slots}
+        by_name = self._segments.take_over(old._slots)
+        if old.link is not self.link:
+            return
         for slot in self._slots:
             prev = by_name.get(slot.segment.name)
-            if prev is not None and prev.shm is not None and prev.layout == slot.layout:
-                slot.shm, prev.shm = prev.shm, None
-            if same_link and slot.tracker is not None and prev is not None and prev.segment == slot.segment:
+            if slot.tracker is not None and prev is not None and prev.segment == slot.segment:
                 slot.tracker, slot.result = prev.tracker, prev.result
 
     async def _maintain(self) -> None:
@@ -212,21 +175,7 @@ class SampleDeviceTask:
         check = now - self._checked_at >= CHECK_EVERY
         if check:
             self._checked_at = now
-        for slot in self._slots:
-            if slot.shm is None and now - slot.failed_at >= REOPEN_AFTER:
-                self._open(slot)
-            if slot.shm is None or not (check or slot.shm.created):
-                continue
-            try:
-                if slot.shm.check():
-                    self._log.warning("segment re-created", segment=slot.segment.name)
-                    if slot.tracker is not None:
-                        slot.tracker.rebaseline()
-                if slot.tracker is not None and slot.shm.created:
-                    seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}
-                    await slot.shm.seed(slot.layout.pack(seed))
-            except SegmentError as exc:
-                self._lose(slot, exc)
+        await self._segments.maintain(check=check)
 
     # -- the Sink: what the driver calls, on the loop ----------------------------------------------------------
 
@@ -308,48 +257,22 @@ class SampleDeviceTask:
             self._restore = True
         self.state = quality
         self.stats.last_error = reason
-        for slot in self._slots:
-            if slot.segment.direction is Direction.TO_ROS and slot.shm is not None:
-                slot.quality = quality
-                await self._guard(slot, slot.shm.set_quality(quality))
+        await self._segments.set_to_ros(quality)
 
     # -- the loop -----------------------------------------------------------------------------------------
 
     def request_stop(self) -> None:
         """Finish the current cycle, then return from run()."""
-        self._stop.set()
-        if self._waker is not None:
-            _wake(self._waker)
+        self._grid.request_stop()
 
     async def run(self) -> None:
         """Cycle at `device.poll` on a fixed grid; a watcher marks samples STALE in between."""
-        loop = asyncio.get_running_loop()
-        period = self.device.poll
-        due = loop.time()
         with structlog.contextvars.bound_contextvars(device=self.device.name):
-            watcher = asyncio.create_task(self._watch_freshness(), name=f"fresh:{self.device.name}")
+            watcher = asyncio.create_task(self._segments.watch_freshness(), name=f"fresh:{self.device.name}")
             try:
-                while not self._stop.is_set():
-                    await self.cycle()
-                    due += period
-                    now = loop.time()
-                    if due <= now:
-                        missed = math.floor((now - due) / period) + 1
-                        self.stats.overruns += missed
-                        due += missed * period
-                    await self._sleep(loop, due - now)
+                await self._grid.run(lambda _due: self.cycle())
             finally:
                 watcher.cancel()
-
-    async def _sleep(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
-        waker: asyncio.Future[None] = loop.create_future()
-        self._waker = waker
-        timer = loop.call_later(delay, _wake, waker)
-        try:
-            await waker
-        finally:
-            timer.cancel()
-            self._waker = None
 
     async def cycle(self) -> None:
         """One cycle: segments checked, driver started if needed, outputs restored if due, the driver's
@@ -437,40 +360,7 @@ class SampleDeviceTask:
                 self._log.warning("driver close failed", error=str(exc))
 
     async def _touch(self) -> None:
-        await self._mark_stale(time.monotonic())
-        for slot in self._slots:
-            written, slot.written = slot.written, False
-            if slot.shm is None:
-                continue
-            if slot.tracker is not None and slot.quality is not self.state:
-                slot.quality = self.state
-                await self._guard(slot, slot.shm.set_quality(self.state))
-            elif not written:
-                await self._guard(slot, slot.shm.heartbeat())
-
-    async def _watch_freshness(self) -> None:
-        limits_by_name = {s.name: self.device.stale_after(s) for s in self.device.segments
-                          if s.direction is Direction.TO_ROS}
-        if not limits_by_name:
-            return
-        shortest = min(limits_by_name.values())
-        while True:
-            now = time.monotonic()
-            due = [slot.last_good + limits_by_name[slot.segment.name] for slot in self._slots
-                   if slot.quality is Quality.GOOD and slot.segment.name in limits_by_name]
-            await asyncio.sleep(max(0.005, min(due) - now + 0.001) if due else shortest)
-            await self._mark_stale(time.monotonic())
-
-    async def _mark_stale(self, now: float) -> None:
-        for slot in self._slots:
-            if (
-                slot.shm is not None
-                and slot.segment.direction is Direction.TO_ROS
-                and slot.quality is Quality.GOOD
-                and now - slot.last_good > self.device.stale_after(slot.segment)
-            ):
-                slot.quality = Quality.STALE
-                await self._guard(slot, slot.shm.set_quality(Quality.STALE))
+        await self._segments.touch(self.state)
 
     # -- ROS -> device ------------------------------------------------------------------------------------
 
@@ -589,20 +479,11 @@ class SampleDeviceTask:
         await self._close_driver()
         for task in list(self._background):
             task.cancel()
-        for slot in self._slots:
-            if slot.shm is not None:
-                if slot.segment.direction is Direction.TO_ROS:
-                    await self._guard(slot, slot.shm.set_quality(Quality.COMM_LOST))
-                if slot.shm is not None:
-                    slot.shm.close()
-                slot.shm = None
+        await self._segments.close_all(mark_lost=True)
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (a reload replaces us)."""
-        for slot in self._slots:
-            if slot.shm is not None:
-                slot.shm.close()
-                slot.shm = None
+        self._segments.close_now()
 
     def status(self) -> dict[str, Any]:
         """A JSON-ready picture of this device for the control socket, with the driver's own counters."""
