@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import xml.etree.ElementTree as ET
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ from gatewayd.codegen.header import render_header
 from gatewayd.codegen.ros1 import default_package, files_ros1, render_ros1
 from gatewayd.config import load, loads
 from gatewayd.ctl.main import main
+from gatewayd.errors import ConfigError
 from tests.rig import REPO
 from tests.test_rosmap import ISSUE
 
@@ -73,7 +75,15 @@ def test_refusals_are_value_errors_naming_the_problem() -> None:
     config = loads(ISSUE, "issue.yaml")
     with pytest.raises(ValueError, match="catkin"):
         files_ros1(config, "Bad-Name")
-    clash = loads(ISSUE.replace("topic: offset", "topic: /battery/state"), "clash.yaml")
+    # validate refuses two segments on one topic (tests/maps/bad/ros_topics.yaml); the generator keeps its own
+    # check for a Config built in code, without validate.
+    with pytest.raises(ConfigError, match="already uses"):
+        loads(ISSUE.replace("topic: offset", "topic: /battery/state"), "clash.yaml")
+    device = next(d for d in config.devices if any(s.name == "offset_cmd" for s in d.segments))
+    segments = tuple(replace(s, ros=replace(s.ros, topic="/battery/state")) if s.name == "offset_cmd" and s.ros
+                     else s for s in device.segments)
+    clash = replace(config, devices=tuple(replace(d, segments=segments) if d is device else d
+                                          for d in config.devices))
     with pytest.raises(ValueError, match="pack_state and offset_cmd both use topic /battery/state"):
         files_ros1(clash, "gw")
 

@@ -148,3 +148,21 @@ def _shares(load: BusLoad) -> str:
     return ", ".join(
         f"{d.device} {d.share:.0%} ({d.transactions} transaction(s) every {d.poll * 1000:g}ms)" for d in ranked
     )
+
+
+def check_topics(report: Report, sites: Sites, devices: Sequence[Device]) -> None:
+    """Two segments on one ROS topic (an explicit `ros: {topic}`, or a segment's own name, ROBIN's rule), at the
+    second: the generated nodes would publish both on it. Leading slashes do not make topics differ here."""
+    where = {key.text: (key, path) for key, path in sites.segments}
+    first: dict[str, str] = {}
+    for device in devices:
+        for segment in device.segments:
+            explicit = segment.ros.topic if segment.ros is not None else None
+            topic = (explicit or segment.name).strip("/")
+            if topic in first and first[topic] != segment.name:  # a repeated segment name is its own error
+                key, path = where.get(segment.name, (None, ""))
+                if key is not None:
+                    report.error(key, path, f"segment '{segment.name}' is on ROS topic '/{topic}', which segment "
+                                 f"'{first[topic]}' already uses", "give one of them its own `ros: {topic: ...}`")
+            else:
+                first[topic] = segment.name

@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 from gatewayd.config.buses import BUS_KINDS, MODBUS_TCP_KEYS, parse_buses
-from gatewayd.config.checks import Sites, check_all, check_bus_load
+from gatewayd.config.checks import Sites, check_all, check_bus_load, check_topics
 from gatewayd.config.devices import parse_device
 from gatewayd.config.expand import Profiles
 from gatewayd.config.names import check_name
@@ -68,6 +68,7 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     types = structs.all()
     zenoh = parse_zenoh(report, top)
     check_all(report, sites, structs)
+    check_topics(report, sites, devices)
     check_bus_load(report, buses.buses, buses.nodes, devices)
     if report.has_errors:
         return None, report.in_file_order()
