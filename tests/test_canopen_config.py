@@ -113,3 +113,21 @@ def test_a_third_party_eds_is_accepted(tmp_path: Path) -> None:
     shutil.copy(DATA / "acme_servo402.eds", tmp_path / "acme.eds")
     text = ISSUE.replace("eds: drives/servo.eds", "eds: acme.eds")
     assert load(write(tmp_path, text)).device("wheels").segments
+
+
+def test_mode_9_without_sync_is_warned_about(tmp_path: Path) -> None:
+    """Cyclic synchronous velocity expects a SYNC every cycle: a bus without `sync:` gets a warning, located at
+    the device's `mode`; the same device on a bus with SYNC gets none."""
+    path = tmp_path / "m9.yaml"
+    path.write_text(
+        "buses:\n"
+        "  c: {kind: canopen, interface: virtual, channel: t}\n"
+        "  s: {kind: canopen, interface: virtual, channel: u, sync: 10ms}\n"
+        "devices:\n"
+        "  lift: {bus: c, profile: cia402_drive, node: 5, mode: 9}\n"
+        "  lift2: {bus: s, profile: cia402_drive, node: 6, mode: 9, prefix: lift_b}\n"
+    )
+    config, problems = validate(path)
+    assert config is not None
+    sync = [p for p in problems if "SYNC" in p.message]
+    assert [(p.line, p.path, p.warning) for p in sync] == [(5, "devices.lift.mode", True)]

@@ -40,7 +40,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
-from gatewayd.model import Device, DeviceProtocol, Prim, Scalar, Segment, Value
+from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment, Value
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
@@ -141,6 +141,12 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
     if not ok or bus is None or drives is None or prefix is None or timing is None or sdo is None:
         return None
     _deadman_warning(report, node, path, deadman)
+    bus_model = context.buses.get(bus)
+    if mode == 9 and isinstance(bus_model, CanopenBus) and bus_model.sync is None:
+        report.warn(value_of(report, node, "mode", path) or node, join(path, "mode"),
+                    f"mode 9 (cyclic synchronous velocity) on bus '{bus}', which has no sync: a cyclic synchronous "
+                    "mode expects a SYNC every cycle (many drives take no new target, or fault, without one)",
+                    f"give buses.{bus} a sync period, e.g. sync: 10ms, or use mode 3")
     shape = Shape(profile, prefix, tuple(drives), command or "twist",
                   _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled)
     _register(context, node, path, shape)

@@ -63,7 +63,7 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     profiles = Profiles(library or ProfileLibrary.for_map(file), buses.kinds, structs, sites)
     devices_node = get_map(report, top, "devices", "", required=True)
     profiles.declare_types(report, devices_node)
-    context = Context(Path(file).parent, structs.view(""), sites, buses.kinds)
+    context = Context(Path(file).parent, structs.view(""), sites, buses.kinds, {b.name: b for b in buses.buses})
     devices = _devices(report, devices_node, structs, sites, profiles, context)
     types = structs.all()
     zenoh = parse_zenoh(report, top)

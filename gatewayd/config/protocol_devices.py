@@ -7,6 +7,7 @@ module only routes a device to the module of its bus's kind; they share one sign
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -16,18 +17,20 @@ from typing import Any
 from gatewayd.config.checks import Sites
 from gatewayd.config.reading import Report
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
-from gatewayd.model import Device, StructType
+from gatewayd.model import Bus, Device, StructType
 
 
 @dataclass(frozen=True, slots=True)
 class Context:
     """What a protocol device parser needs beyond its own node: the map's directory (relative paths in the map
-    are relative to it), the declared struct types, the cross-device sites, and the kind of every bus."""
+    are relative to it), the declared struct types, the cross-device sites, the kind of every bus, and the
+    valid buses themselves (a device's settings may depend on its bus's, e.g. CSV mode on SYNC)."""
 
     base: Path
     structs: Mapping[str, StructType]
     sites: Sites
     bus_kinds: Mapping[str, str | None]
+    buses: Mapping[str, Bus] = dataclasses.field(default_factory=dict)  # the valid buses, by name
 
 
 Parser = Callable[[Report, str, MapNode, str, str, Context], "Device | None"]
