@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
 from collections.abc import AsyncIterator
@@ -31,18 +32,78 @@ class LinkStats:
     failures: int = 0
 
 
-class BusLink:
-    """Owns a driver; devices call `ensure()` before a request and `lost()` when a request says the link died."""
+class Reconnecting:
+    """What every bus link shares: open on demand under one lock, back off after failures, count.
 
-    def __init__(self, bus: Bus, driver: RegisterDriver) -> None:
+    Subclasses say how their transport reports being up and how it is opened and closed."""
+
+    def __init__(self, bus: Bus) -> None:
         self.bus = bus
-        self.driver = driver
         self.stats = LinkStats()
         self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
         self._retry_at = 0.0
         self._was_up = False
+        self._lock = asyncio.Lock()  # devices sharing the bus must not open it twice
         self.last_error = f"bus {bus.name}: not connected yet"
         self.generation = 0  # advances on every successful connect
+
+    @property
+    def up(self) -> bool:
+        """Whether the transport is usable right now."""
+        raise NotImplementedError
+
+    async def _open(self) -> None:
+        raise NotImplementedError
+
+    async def _close(self) -> None:
+        raise NotImplementedError
+
+    async def ensure(self, *, force: bool = False) -> None:
+        """Connect if down and the backoff allows (`force`: regardless, for the safe values at stop); raise
+        LinkDown while the link cannot be used."""
+        if self.up:
+            return
+        async with self._lock:
+            if self.up:
+                return
+            now = time.monotonic()
+            if now < self._retry_at and not force:
+                raise LinkDown(f"{self.last_error}; next reconnect attempt in {self._retry_at - now:.2f}s")
+            try:
+                await self._open()
+            except TransportError as exc:
+                self._fail(str(exc))
+                raise LinkDown(str(exc)) from exc
+            self._backoff.reset()
+            self.stats.connects += 1
+            if self._was_up:
+                self.stats.reconnects += 1
+            self._was_up = True
+            self.generation += 1
+            log.info("bus connected", bus=self.bus.name, generation=self.generation)
+
+    async def lost(self, reason: str) -> None:
+        """A request failed with a transport error: drop the connection and start backing off."""
+        await self._close()
+        self._fail(reason)
+
+    def _fail(self, reason: str) -> None:
+        self.last_error = reason
+        self.stats.failures += 1
+        self._retry_at = time.monotonic() + self._backoff.next_delay()
+
+    async def close(self) -> None:
+        """Close the connection for good (the daemon stops, or a reload dropped this bus)."""
+        await self._close()
+
+
+class BusLink(Reconnecting):
+    """Owns a register driver; devices call `ensure()` before a request and `lost()` when a request says the
+    link died."""
+
+    def __init__(self, bus: Bus, driver: RegisterDriver) -> None:
+        super().__init__(bus)
+        self.driver = driver
         # A serial line carries one request at a time for every unit on it: devices take turns, EDF.
         self.arbiter = Arbiter() if isinstance(bus, ModbusRtuBus) else None
 
@@ -60,37 +121,8 @@ class BusLink:
         """Whether the driver holds a usable connection right now."""
         return self.driver.connected
 
-    async def ensure(self, *, force: bool = False) -> None:
-        """Connect if down and the backoff allows (`force`: regardless, for the safe values at stop); raise
-        LinkDown while the link cannot be used."""
-        if self.driver.connected:
-            return
-        now = time.monotonic()
-        if now < self._retry_at and not force:
-            raise LinkDown(f"{self.last_error}; next reconnect attempt in {self._retry_at - now:.2f}s")
-        try:
-            await self.driver.connect()
-        except TransportError as exc:
-            self._fail(str(exc))
-            raise LinkDown(str(exc)) from exc
-        self._backoff.reset()
-        self.stats.connects += 1
-        if self._was_up:
-            self.stats.reconnects += 1
-        self._was_up = True
-        self.generation += 1
-        log.info("bus connected", bus=self.bus.name, generation=self.generation)
+    async def _open(self) -> None:
+        await self.driver.connect()
 
-    async def lost(self, reason: str) -> None:
-        """A request failed with a transport error: drop the connection and start backing off."""
-        await self.driver.close()
-        self._fail(reason)
-
-    def _fail(self, reason: str) -> None:
-        self.last_error = reason
-        self.stats.failures += 1
-        self._retry_at = time.monotonic() + self._backoff.next_delay()
-
-    async def close(self) -> None:
-        """Close the connection for good (the daemon stops, or a reload dropped this bus)."""
+    async def _close(self) -> None:
         await self.driver.close()

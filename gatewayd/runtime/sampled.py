@@ -36,7 +36,7 @@ from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentErr
 from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
-from gatewayd.runtime.link import LinkDown, LinkStats
+from gatewayd.runtime.link import LinkDown, Reconnecting
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import SampleBus, SampleDriver
@@ -50,57 +50,23 @@ CHECK_EVERY = 0.25
 PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
 
 
-class SampleLink:
-    """One non-register bus (a UART, a CAN interface) shared by its devices: open on demand, back off, count."""
+class SampleLink(Reconnecting):
+    """One non-register bus (a UART, a CAN interface) shared by its devices: opened on demand, backed off."""
 
     def __init__(self, bus: Bus, sample_bus: SampleBus) -> None:
-        self.bus = bus
+        super().__init__(bus)
         self.driver = sample_bus
-        self.stats = LinkStats()
         self.arbiter = None
-        self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
-        self._retry_at = 0.0
-        self._was_up = False
-        self._lock = asyncio.Lock()
-        self.last_error = f"bus {bus.name}: not open yet"
 
     @property
     def up(self) -> bool:
         """Whether the bus is open now."""
         return self.driver.up
 
-    async def ensure(self, *, force: bool = False) -> None:
-        """Open the bus if it is closed and the backoff allows (`force`: regardless); LinkDown otherwise."""
-        async with self._lock:  # two devices of one bus must not open it twice
-            if self.driver.up:
-                return
-            now = time.monotonic()
-            if now < self._retry_at and not force:
-                raise LinkDown(f"{self.last_error}; next attempt in {self._retry_at - now:.2f}s")
-            try:
-                await self.driver.open()
-            except TransportError as exc:
-                self._fail(str(exc))
-                raise LinkDown(str(exc)) from exc
-            self._backoff.reset()
-            self.stats.connects += 1
-            if self._was_up:
-                self.stats.reconnects += 1
-            self._was_up = True
-            log.info("bus open", bus=self.bus.name)
+    async def _open(self) -> None:
+        await self.driver.open()
 
-    async def lost(self, reason: str) -> None:
-        """The bus failed under a device: close it and back off before opening it again."""
-        await self.driver.close()
-        self._fail(reason)
-
-    def _fail(self, reason: str) -> None:
-        self.last_error = reason
-        self.stats.failures += 1
-        self._retry_at = time.monotonic() + self._backoff.next_delay()
-
-    async def close(self) -> None:
-        """Close the bus for good (the daemon stops, or a reload dropped it)."""
+    async def _close(self) -> None:
         await self.driver.close()
 
 
