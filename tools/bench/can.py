@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import random
 import shutil
 import statistics
@@ -48,7 +47,7 @@ from gatewayd.model import Bus, CanBus
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm.client import unlink
 from gatewayd.shm.segment import Segment as ShmSegment
-from tools.bench.common import REPO, Figure, Stat, machine, suffix, until
+from tools.bench.common import REPO, Figure, Stat, standalone, suffix, until
 
 DBC = REPO / "tests" / "data" / "charger.dbc"
 EDS = REPO / "gatewayd" / "data" / "drives" / "servo.eds"
@@ -297,6 +296,38 @@ def decode_costs(plan: Plan) -> dict[str, float]:
     return out
 
 
+def rate_figures(bench: str, what: str, setup: str, paced: list[Run], bursts: list[Run],
+                 bare: tuple[Stat, list[float]] | None = None) -> list[Figure]:
+    """The throughput, CPU and latency figures of the paced and the burst runs (DBC frames or TPDOs); with
+    `bare` (its Stat and per-repetition values), CPU per frame as a ratio to the bare python-can loop."""
+    per_frame = 1e6 * CPU_TARGET / RATE
+    unit = "frame" if what == "frames" else what.rstrip("s")
+    figs: list[Figure] = []
+    for label, runs in (("paced", paced), ("10 ms bursts", bursts)):
+        lost = sum(r.lost for r in runs)
+        rate = Stat.of([r.rate for r in runs])
+        cpu_us = Stat.of([r.cpu_us for r in runs])
+        share = Stat.of([100 * r.cpu_share for r in runs])
+        p99 = Stat.of([r.p99_ms for r in runs])
+        baseline = ratio = None
+        if bare is not None:
+            baseline, ratio = bare[0], Stat.of([r.cpu_us / b for r, b in zip(runs, bare[1], strict=True)])
+        figs += [
+            Figure(bench, f"{label}: {what} into the segment", "frames/s", rate, target=f">= {RATE:.0f}, none lost",
+                   met=rate.median >= RATE * 0.98 and lost == 0, note=f"{lost} lost; {setup}"),
+            Figure(bench, f"{label}: CPU per {unit} (all-in)", "µs", cpu_us, baseline,
+                   "bare python-can recv loop" if bare is not None else "", ratio, f"<= {per_frame:.0f} µs",
+                   cpu_us.median <= per_frame),
+            Figure(bench, f"{label}: CPU at 7,400 {what}/s", "% of a core", share,
+                   target=f"< {100 * CPU_TARGET:.0f} %", met=share.median < 100 * CPU_TARGET),
+            Figure(bench, f"{label}: latency p50", "ms", Stat.of([r.p50_ms for r in runs]),
+                   note="bus.send returned -> shm published"),
+            Figure(bench, f"{label}: latency p99", "ms", p99, target=f"< {P99_TARGET_MS:g} ms",
+                   met=p99.median < P99_TARGET_MS),
+        ]
+    return figs
+
+
 async def run(quick: bool) -> list[Figure]:
     """Repetitions of the gatewayd path (paced, bursts, hot path) and the bare loop, interleaved; decoders."""
     plan = QUICK if quick else FULL
@@ -311,29 +342,9 @@ async def run(quick: bool) -> list[Figure]:
             hot.append(await gatewayd_run(plan, Path(tmp), hot=True))
             bare.append(await asyncio.to_thread(bare_run, plan))
     costs = await asyncio.to_thread(decode_costs, plan)
-    per_frame = 1e6 * CPU_TARGET / RATE
     bare_stat = Stat.of(bare)
     setup = f"virtual bus in-process, {plan.frames} frames x {plan.reps}, ChargerStatus 8 B / 7 signals"
-    figs: list[Figure] = []
-    for label, runs in (("paced", paced), ("10 ms bursts", bursts)):
-        lost = sum(r.lost for r in runs)
-        rate = Stat.of([r.rate for r in runs])
-        cpu_us = Stat.of([r.cpu_us for r in runs])
-        share = Stat.of([100 * r.cpu_share for r in runs])
-        p99 = Stat.of([r.p99_ms for r in runs])
-        figs += [
-            Figure("can", f"{label}: frames into the segment", "frames/s", rate, target=f">= {RATE:.0f}, none lost",
-                   met=rate.median >= RATE * 0.98 and lost == 0, note=f"{lost} lost; {setup}"),
-            Figure("can", f"{label}: CPU per frame (all-in)", "µs", cpu_us, bare_stat, "bare python-can recv loop",
-                   Stat.of([r.cpu_us / b for r, b in zip(runs, bare, strict=True)]), f"<= {per_frame:.0f} µs",
-                   cpu_us.median <= per_frame),
-            Figure("can", f"{label}: CPU at 7,400 frames/s", "% of a core", share,
-                   target=f"< {100 * CPU_TARGET:.0f} %", met=share.median < 100 * CPU_TARGET),
-            Figure("can", f"{label}: latency p50", "ms", Stat.of([r.p50_ms for r in runs]),
-                   note="bus.send returned -> shm published"),
-            Figure("can", f"{label}: latency p99", "ms", p99, target=f"< {P99_TARGET_MS:g} ms",
-                   met=p99.median < P99_TARGET_MS),
-        ]
+    figs = rate_figures("can", "frames", setup, paced, bursts, (bare_stat, bare))
     figs.append(Figure("can", "hot path: deliver -> segment", "µs/frame", Stat.of([r.cpu_us for r in hot]),
                        note=f"{sum(r.lost for r in hot)} lost; dispatch, decode, publish, pack, shm; on the loop"))
     figs.append(Figure("can", "bare python-can recv loop", "µs/frame", bare_stat, note="thread CPU, same pacing"))
@@ -345,21 +356,7 @@ async def run(quick: bool) -> list[Figure]:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m tools.bench.can [--quick]`: this benchmark alone, as a table."""
-    import logging
-    import sys
-
-    from gatewayd import logs
-    from tools.bench.__main__ import table
-
-    args = sys.argv[1:] if argv is None else argv
-    logs.configure(json=False, level=logging.WARNING)
-    info = machine()
-    figures = asyncio.run(run("--quick" in args))
-    print(f"# {info['date']}; {info['nproc']} CPUs ({info['cpu']}), Linux {info['kernel']}, Python "
-          f"{info['python']}; commit {info['commit']}; load average at start {info['loadavg']}, at end "
-          f"{[round(x, 2) for x in os.getloadavg()]}")
-    print(table(figures))
-    return 0
+    return standalone(run, argv)
 
 
 if __name__ == "__main__":

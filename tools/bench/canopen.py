@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import random
 import statistics
 import struct
@@ -34,8 +33,8 @@ from gatewayd.model import Bus, CanopenBus
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm.client import unlink
 from gatewayd.shm.segment import Segment as ShmSegment
-from tools.bench.can import BURST, CPU_TARGET, FULL, P99_TARGET_MS, QUICK, RATE, Plan, Run, Sender
-from tools.bench.common import Figure, Stat, machine, suffix, until
+from tools.bench.can import BURST, FULL, QUICK, RATE, Plan, Run, Sender, rate_figures
+from tools.bench.common import Figure, Stat, standalone, suffix, until
 from tools.sim.cia402 import SimDrives
 
 NODE = 2
@@ -170,28 +169,8 @@ async def run(quick: bool) -> list[Figure]:
             paced.append(await gatewayd_run(plan, Path(tmp)))
             bursts.append(await gatewayd_run(plan, Path(tmp), burst=BURST))
             hot.append(await gatewayd_run(plan, Path(tmp), hot=True))
-    per_frame = 1e6 * CPU_TARGET / RATE
     setup = f"virtual bus in-process, {plan.frames} TPDOs x {plan.reps}, statusword + velocity 6 B"
-    figs: list[Figure] = []
-    for label, runs in (("paced", paced), ("10 ms bursts", bursts)):
-        lost = sum(r.lost for r in runs)
-        rate = Stat.of([r.rate for r in runs])
-        cpu_us = Stat.of([r.cpu_us for r in runs])
-        share = Stat.of([100 * r.cpu_share for r in runs])
-        p99 = Stat.of([r.p99_ms for r in runs])
-        figs += [
-            Figure("canopen", f"{label}: TPDOs into the segment", "frames/s", rate,
-                   target=f">= {RATE:.0f}, none lost", met=rate.median >= RATE * 0.98 and lost == 0,
-                   note=f"{lost} lost; {setup}"),
-            Figure("canopen", f"{label}: CPU per TPDO (all-in)", "µs", cpu_us, target=f"<= {per_frame:.0f} µs",
-                   met=cpu_us.median <= per_frame),
-            Figure("canopen", f"{label}: CPU at 7,400 TPDOs/s", "% of a core", share,
-                   target=f"< {100 * CPU_TARGET:.0f} %", met=share.median < 100 * CPU_TARGET),
-            Figure("canopen", f"{label}: latency p50", "ms", Stat.of([r.p50_ms for r in runs]),
-                   note="bus.send returned -> shm published"),
-            Figure("canopen", f"{label}: latency p99", "ms", p99, target=f"< {P99_TARGET_MS:g} ms",
-                   met=p99.median < P99_TARGET_MS),
-        ]
+    figs = rate_figures("canopen", "TPDOs", setup, paced, bursts)
     figs.append(Figure("canopen", "hot path: deliver -> segment", "µs/TPDO", Stat.of([r.cpu_us for r in hot]),
                        note=f"{sum(r.lost for r in hot)} lost; dispatch, decode, publish, pack, shm; on the loop"))
     return figs
@@ -199,21 +178,7 @@ async def run(quick: bool) -> list[Figure]:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m tools.bench.canopen [--quick]`: this benchmark alone, as a table."""
-    import logging
-    import sys
-
-    from gatewayd import logs
-    from tools.bench.__main__ import table
-
-    args = sys.argv[1:] if argv is None else argv
-    logs.configure(json=False, level=logging.WARNING)
-    info = machine()
-    figures = asyncio.run(run("--quick" in args))
-    print(f"# {info['date']}; {info['nproc']} CPUs ({info['cpu']}), Linux {info['kernel']}, Python "
-          f"{info['python']}; commit {info['commit']}; load average at start {info['loadavg']}, at end "
-          f"{[round(x, 2) for x in os.getloadavg()]}")
-    print(table(figures))
-    return 0
+    return standalone(run, argv)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -221,3 +221,22 @@ async def until(cond: Any, timeout: float, what: str) -> None:
         if time.monotonic() > deadline:
             raise RuntimeError(f"timed out after {timeout} s waiting for {what}")
         await asyncio.sleep(0.02)
+
+
+def standalone(run: Callable[[bool], Awaitable[list[Figure]]], argv: list[str] | None = None) -> int:
+    """`python -m tools.bench.NAME [--quick]`: one benchmark alone, printed as a table with the machine."""
+    import logging
+    import sys
+
+    from gatewayd import logs
+    from tools.bench.__main__ import table
+
+    args = sys.argv[1:] if argv is None else argv
+    logs.configure(json=False, level=logging.WARNING)
+    info = machine()
+    figures = asyncio.run(run("--quick" in args))
+    print(f"# {info['date']}; {info['nproc']} CPUs ({info['cpu']}), Linux {info['kernel']}, Python "
+          f"{info['python']}; commit {info['commit']}; load average at start {info['loadavg']}, at end "
+          f"{[round(x, 2) for x in os.getloadavg()]}")
+    print(table(figures))
+    return 0
