@@ -619,13 +619,15 @@ class GatewaySettings:
 @dataclass(frozen=True, slots=True)
 class Ros2Settings:
     """How gatewayd appears to ROS 2 nodes on rmw_zenoh: domain, node name and namespace, the distro whose
-    type hashes it uses, and the attachment format of that rmw_zenoh release (compact 33 B or keyed)."""
+    type hashes it uses, the attachment format of that rmw_zenoh release (compact 33 B or keyed), and the
+    package of the generated message types (part of their type hash: it must be the one the ROS side built)."""
 
     domain_id: int = 0
     node: str = "gatewayd"
     namespace: str = "/"
     distro: str = "jazzy"
     attachment: str = "compact"
+    package: str | None = None  # the generated message types' package (None: codegen ros2's default name)
 
 
 @dataclass(frozen=True, slots=True)

@@ -114,3 +114,12 @@ def test_the_issue_form_map_loads_without_problems() -> None:
     config, problems = validate(path)
     assert problems == [] and config is not None and config.zenoh is not None
     assert config.zenoh.robot == "robot1" and config.zenoh.ros2 == Ros2Settings(namespace="/robot1")
+
+
+def test_ros2_package_names_the_generated_types_package(tmp_path: Path) -> None:
+    """`ros2.package`: the generated types' package as codegen ros2 built it (part of the type hash); a name ROS
+    refuses is a located error."""
+    got, problems = parsed(tmp_path, "zenoh:\n  ros2: {package: line_one_msgs}\n")
+    assert problems == [] and got is not None and got.ros2 is not None and got.ros2.package == "line_one_msgs"
+    _, problems = parsed(tmp_path, "zenoh:\n  ros2: {package: Line-One}\n")
+    assert len(problems) == 1 and "zenoh.ros2.package" in problems[0] and "not a ROS package name" in problems[0]

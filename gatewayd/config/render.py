@@ -135,6 +135,8 @@ def _zenoh(z: ZenohSettings) -> dict[str, Any]:
     r = z.ros2
     out["ros2"] = False if r is None else _Flow(domain_id=r.domain_id, node=r.node, namespace=r.namespace,
                                                  distro=r.distro, attachment=r.attachment)
+    if r is not None and r.package is not None:
+        out["ros2"]["package"] = r.package
     if z.robot is not None:
         out["fleet"] = _Flow(robot=z.robot)
     if z.config is not None:

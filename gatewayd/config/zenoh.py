@@ -33,7 +33,7 @@ from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
 from gatewayd.model import Ros2Settings, ZenohSettings
 
 ZENOH_KEYS = ("mode", "connect", "listen", "ros2", "fleet", "config")
-ROS2_KEYS = ("domain_id", "node", "namespace", "distro", "attachment")
+ROS2_KEYS = ("domain_id", "node", "namespace", "distro", "attachment", "package")
 FLEET_KEYS = ("robot",)
 MODES = ("client", "peer")
 ATTACHMENTS = ("compact", "keyed")
@@ -46,6 +46,7 @@ MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID ROS 2 accepts
 
 _LOCATOR = re.compile(r"(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-_]+):(\d{1,5})\Z")
 _NODE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+_PACKAGE = re.compile(r"[a-z][a-z0-9_]*\Z")
 _NS_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _CHUNK = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*\Z")
 
@@ -156,12 +157,19 @@ def _ros2(report: Report, node: MapNode, path: str) -> Ros2Settings | None:
     namespace = _namespace(report, mapping, here)
     distro = _choice(report, mapping, "distro", here, DISTROS)
     attachment = _choice(report, mapping, "attachment", here, ATTACHMENTS, ATTACHMENT_HINT)
+    package = get_str(report, mapping, "package", here)
+    if package is not None and not _PACKAGE.match(package):
+        _at(report, mapping, "package", here, f"'{package}' is not a ROS package name",
+            "lowercase letters, digits and _, starting with a letter (what `codegen ros2 --package` was given, "
+            "plus _msgs)")
+        package = None
     return Ros2Settings(
         domain_id=d.domain_id if domain is None else domain,
         node=name or d.node,
         namespace=namespace or d.namespace,
         distro=distro or d.distro,
         attachment=attachment or d.attachment,
+        package=package,
     )
 
 

@@ -132,7 +132,8 @@ class ZenohPublisher:
         self._ros2: Ros2Settings | None = settings.ros2
         self._topics: list[Topic] = []
         if self._ros2 is not None:
-            self._store, self._topics, self.stats.skipped = plan(config, self._ros2, self._package)
+            package = self._package or self._ros2.package
+            self._store, self._topics, self.stats.skipped = plan(config, self._ros2, package)
             for reason in self.stats.skipped:
                 log.warning("segment not on ROS 2 over zenoh", reason=reason)
         self._fleet: dict[str, tuple[str, Segment, Layout]] = {}
