@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -46,6 +47,8 @@ def test_bounded_demo_shows_the_conveyor_and_cleans_up(demo_free) -> None:
     assert "belt_speed    1.2 m/s" in out  # the held setpoint reached the PLC and came back as actual speed
     assert "6/6 devices good" in out  # the BMS, conveyor, hc10, the two RS-485 modules and the CANopen wheels
     assert "bms_state" in out and "cell" in out  # `gatewayctl dump bms` at the end shows the battery table
+    # The wheels were enabled and held at 0.2 m/s forward: 2 rad/s on both (the right drive's inversion hidden).
+    assert "'operation_enabled'" in out and re.search(r"left_velocity\s+2 rad/s", out), out
     assert "demo stopped" in out
 
 

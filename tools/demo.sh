@@ -9,11 +9,12 @@ MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
-sim_pid=""; gw_pid=""; hold_pid=""; drives_pid=""; bms_pid=""; rtu=/tmp/gatewayd-demo/rs485
+sim_pid=""; gw_pid=""; hold_pid=""; wheels_pid=""; drives_pid=""; bms_pid=""; rtu=/tmp/gatewayd-demo/rs485
 
 cleanup() {
   trap - EXIT INT TERM
   [ -n "$hold_pid" ] && kill -TERM "$hold_pid" 2>/dev/null && wait "$hold_pid" 2>/dev/null
+  [ -n "$wheels_pid" ] && kill -TERM "$wheels_pid" 2>/dev/null && wait "$wheels_pid" 2>/dev/null
   [ -n "$gw_pid" ] && kill -TERM "$gw_pid" 2>/dev/null && wait "$gw_pid" 2>/dev/null
   [ -n "$sim_pid" ] && kill -TERM "$sim_pid" 2>/dev/null && wait "$sim_pid" 2>/dev/null
   [ -n "$drives_pid" ] && kill -TERM "$drives_pid" 2>/dev/null && wait "$drives_pid" 2>/dev/null
@@ -53,10 +54,17 @@ done
 # the deadman writes the safe values and the belt stops.
 "$BIN/gatewayctl" --config "$MAP" write conveyor_cmd speed_setpoint=1.2 --hold >"$run/hold.log" 2>&1 &
 hold_pid=$!
+# Drive the robot as navigation would: enable both wheel drives (a wheel_ctl pulse), then hold a slow forward
+# twist in the deadman-guarded wheel_cmd segment. When the demo ends the hold stops, the deadman fires and
+# gatewayd stops both wheels (zero velocity and quick stop).
+"$BIN/gatewayctl" --config "$MAP" write wheel_ctl enable=true >"$run/wheels.log" 2>&1
+"$BIN/gatewayctl" --config "$MAP" write wheel_cmd linear=0.2 angular=0.0 --hold >>"$run/wheels.log" 2>&1 &
+wheels_pid=$!
 echo "gatewayd is running (pid $gw_pid). Showing 'gatewayctl dump conveyor --watch'; Ctrl-C stops the demo."
 if [ "$DEMO_SECONDS" -gt 0 ]; then
   timeout --foreground "$DEMO_SECONDS" "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
   "$BIN/gatewayctl" --config "$MAP" status --socket "$sock"
+  "$BIN/gatewayctl" --config "$MAP" dump wheels
   "$BIN/gatewayctl" --config "$MAP" dump bms
 else
   "$BIN/gatewayctl" --config "$MAP" dump conveyor --watch
