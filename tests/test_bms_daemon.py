@@ -109,7 +109,10 @@ async def test_bms_values_reach_the_robin_reader(tmp_path: Path, protocol: str) 
         assert fields["overcurrent"] == "1" and float(fields["overcurrent_limit"]) == 8.0
         assert float(fields["design_capacity"]) == 50.0
         sim.protect("short_circuit")
-        await until(lambda: _fields(rig, "bms").get("protection") == 1 << 10, 5.0, "short circuit reported")
+        # Daly reports FETs (0x93) and faults (0x98) in separate exchanges of one poll: a protection that trips
+        # between them shows in that poll's faults and in the next poll's FETs, so wait for both.
+        await until(lambda: _fields(rig, "bms").get("protection") == 1 << 10
+                    and _fields(rig, "bms").get("discharge_fet") is False, 5.0, "short circuit reported, FET off")
         values = _fields(rig, "bms")
         assert values["discharge_fet"] is False and values["power_supply_health"] == 5
         assert any(e.get("event") == "bms protection" and e.get("active") == ["short_circuit"]
