@@ -1,9 +1,11 @@
-"""The systemd side: the unit verifies with systemd-analyze; the daemon speaks sd_notify (READY, WATCHDOG, STOPPING)."""
+"""The systemd side: the unit verifies with systemd-analyze and scores <= 2.0 on its security check; the daemon
+speaks sd_notify (READY, WATCHDOG, STOPPING)."""
 
 from __future__ import annotations
 
 import asyncio
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -48,6 +50,38 @@ def test_unit_verifies_and_says_what_we_rely_on(tmp_path: Path) -> None:
     broken = _render(tmp_path, "/nonexistent/gatewayd", text.replace("WatchdogSec=", "WatchdogSecc="))
     bad = _verify(broken)
     assert bad.returncode != 0 or "Unknown key" in bad.stderr
+
+
+# The hardening of issue 12 §5; without these lines the unit is the one before it (systemd-analyze gave it 3.8).
+HARDENING = ("PrivateMounts=", "DevicePolicy=", "DeviceAllow=", "ProtectProc=", "ProcSubset=", "RestrictRealtime=",
+             "IPAddressDeny=", "IPAddressAllow=", "SystemCallFilter=", "SystemCallErrorNumber=")
+EXPOSURE = re.compile(r"Overall exposure level for \S+: (\d+\.\d+)")
+
+
+def _exposure(unit: Path) -> float:
+    """`systemd-analyze security --offline=true`'s overall exposure of a unit file (0 safest, 10 worst)."""
+    result = subprocess.run(["systemd-analyze", "security", "--offline=true", str(unit)], capture_output=True,
+                            text=True, timeout=60, check=False)
+    found = EXPOSURE.search(result.stdout + result.stderr)
+    assert found, result.stdout + result.stderr
+    return float(found.group(1))
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze (tools/deps.sh)")
+def test_unit_exposure_is_at_most_2(tmp_path: Path) -> None:
+    """The unit's security exposure is <= 2.0; the same unit without the hardening lines scores above 2.0."""
+    gatewayd = str(Path(sys.executable).with_name("gatewayd"))
+    hardened = _exposure(_render(tmp_path, gatewayd))
+    assert hardened <= 2.0, hardened
+    text = UNIT.read_text()
+    for key in HARDENING:
+        assert f"\n{key}" in text, key
+    old = "".join(line for line in text.splitlines(keepends=True) if not line.startswith(HARDENING))
+    (tmp_path / "old").mkdir()
+    before = _exposure(_render(tmp_path / "old", gatewayd, old))
+    assert before > 2.0, before
+    assert _verify(_render(tmp_path, gatewayd)).returncode == 0
 
 
 MAP = """
