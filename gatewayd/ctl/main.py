@@ -218,6 +218,13 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     return doctor.run(_load(args, args.file))
 
 
+def cmd_unit_network(args: argparse.Namespace) -> int:
+    """Print the unit's IP allow-list drop-in for a map's Modbus hosts and zenoh endpoints (tools/install.sh)."""
+    from gatewayd.ctl import unitnet
+
+    return unitnet.run(_load(args, args.file), args)
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line of `gatewayctl`: one subcommand per job."""
     p = argparse.ArgumentParser(prog="gatewayctl", description=__doc__.splitlines()[0] if __doc__ else None)
@@ -259,6 +266,10 @@ def parser() -> argparse.ArgumentParser:
     add("clean", cmd_clean, "unlink a map's segments").add_argument("file", nargs="?")
     add("doctor", cmd_doctor, "check users, modes and groups").add_argument("file", nargs="?")
     add("profiles", cmd_profiles, "list the device profiles a map can use").add_argument("file", nargs="?")
+    sp = add("unit-network", cmd_unit_network, "the unit's IP allow-list drop-in for a map (tools/install.sh)")
+    sp.add_argument("file", nargs="?")
+    sp.add_argument("--allow", action="append", metavar="NET", help="also allow this address or subnet")
+    sp.add_argument("-o", "--output", help="write the drop-in here (default: stdout)")
     return p
 
 
