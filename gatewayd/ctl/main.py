@@ -215,7 +215,7 @@ def cmd_clean(args: argparse.Namespace) -> int:
 
 def cmd_doctor(args: argparse.Namespace) -> int:
     """Check the sysctl, owners, modes and group membership of a map's segments; say what to change."""
-    return doctor.run(_load(args, args.file))
+    return doctor.run(_load(args, args.file), args.ros_user)
 
 
 def cmd_unit_network(args: argparse.Namespace) -> int:
@@ -264,7 +264,10 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--hold", type=float, nargs="?", const=0.0, default=None, metavar="SECONDS",
                     help="keep advancing the sequence (hold-to-run) for SECONDS, or until Ctrl-C")
     add("clean", cmd_clean, "unlink a map's segments").add_argument("file", nargs="?")
-    add("doctor", cmd_doctor, "check users, modes and groups").add_argument("file", nargs="?")
+    dr = add("doctor", cmd_doctor, "check users, modes and groups")
+    dr.add_argument("file", nargs="?")
+    dr.add_argument("--ros-user", metavar="USER",
+                    help="the user robin_bridge runs as (default: you); checked against fs.protected_regular")
     add("profiles", cmd_profiles, "list the device profiles a map can use").add_argument("file", nargs="?")
     sp = add("unit-network", cmd_unit_network, "the unit's IP allow-list drop-in for a map (tools/install.sh)")
     sp.add_argument("file", nargs="?")
