@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -17,7 +19,8 @@ from gatewayd.config import validate
 from gatewayd.defaults import DEFAULT_CONFIG, EX_CONFIG, config_path
 from gatewayd.errors import Problem
 from gatewayd.model import Config
-from gatewayd.runtime.control import ControlServer
+from gatewayd.ratelog import RateLimitedLog
+from gatewayd.runtime.control import BACKLOG, MAX_CLIENTS, ControlServer
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
 
@@ -25,6 +28,8 @@ if TYPE_CHECKING:
     from gatewayd.zenoh.publisher import ZenohPublisher
 
 STALL_LIMIT = 2.0  # seconds the loop may lag before the watchdog stops being fed
+STATUS_MAX_AGE = 0.2  # seconds a status snapshot is served for: many pollers cost one build per interval
+FD_RESERVE = 128  # descriptors kept free beyond the control socket's share: segments, reconnects, reloads
 
 log = structlog.get_logger()
 
@@ -49,6 +54,8 @@ class Daemon:
         self._lag = 0.0
         self._reloading: asyncio.Task[None] | None = None
         self._control: ControlServer | None = None
+        self._snapshot: tuple[float, bytes] | None = None  # (monotonic time built, encoded status reply)
+        self._limited = RateLimitedLog(log, 10.0)
 
     def _zenoh(self, config: Config) -> ZenohPublisher | None:
         if config.zenoh is None:
@@ -62,7 +69,18 @@ class Daemon:
         status = self.gateway.status()
         if self.zenoh is not None:
             status["zenoh"] = self.zenoh.status()
+        if self._control is not None:
+            status["control"] = self._control.status()
         return status
+
+    def _status_reply(self) -> bytes:
+        """The encoded status reply, rebuilt at most every STATUS_MAX_AGE (building it walks every device)."""
+        now = time.monotonic()
+        if self._snapshot is None or now - self._snapshot[0] >= STATUS_MAX_AGE:
+            reply = {"ok": True, "status": self.status(), "pid": os.getpid(),
+                     "loop_lag_ms": round(self._lag * 1000, 2)}
+            self._snapshot = (now, json.dumps(reply).encode())
+        return self._snapshot[1]
 
     async def run(self) -> int:
         """Start, serve until SIGTERM/SIGINT, stop with safe values; the exit status."""
@@ -70,6 +88,7 @@ class Daemon:
         loop.add_signal_handler(signal.SIGTERM, self._stop.set)
         loop.add_signal_handler(signal.SIGINT, self._stop.set)
         loop.add_signal_handler(signal.SIGHUP, self._on_hup)
+        loop.set_exception_handler(self._loop_error)
         if self.zenoh is not None:
             await self.zenoh.start()  # opens its session on its own thread: a missing router delays nothing
         await self.gateway.start()
@@ -95,9 +114,18 @@ class Daemon:
         log.info("stopped")
         return 0
 
+    def _loop_error(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """asyncio's errors (an accept that fails at the descriptor limit, a task's lost exception): one JSON
+        event per kind every 10 s, where the default handler writes a traceback to stderr every time."""
+        message = str(context.get("message", "unhandled error in the event loop"))
+        exc = context.get("exception")
+        self._limited.error("event loop error", key=("loop", message, type(exc).__name__), message=message,
+                            exc_info=exc if isinstance(exc, BaseException) else None)
+
     async def _start_control(self) -> None:
         shm = self.gateway.config.gateway.shm
-        server = ControlServer(self._socket, self._handle, mode=shm.mode, group=shm.group)
+        server = ControlServer(self._socket, self._handle, mode=shm.mode, group=shm.group,
+                               max_clients=control_clients())
         try:
             await server.start()
         except (OSError, KeyError) as exc:
@@ -106,11 +134,10 @@ class Daemon:
             return
         self._control = server
 
-    def _handle(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _handle(self, request: dict[str, Any]) -> dict[str, Any] | bytes:
         cmd = request.get("cmd")
         if cmd == "status":
-            return {"ok": True, "status": self.status(), "pid": os.getpid(), "loop_lag_ms":
-                    round(self._lag * 1000, 2)}
+            return self._status_reply()
         if cmd == "ping":
             return {"ok": True}
         return {"ok": False, "error": f"unknown command {cmd!r}"}
@@ -120,19 +147,41 @@ class Daemon:
             self._reloading = asyncio.create_task(self._reload(), name="reload")
 
     async def _reload(self) -> None:
-        """Parse off the loop (pure work), refuse a bad map and keep the old one, else swap what changed."""
+        """Parse off the loop (pure work), refuse a bad map and keep the old one, else swap what changed.
+
+        Whatever happens, systemd hears READY=1 afterwards: a reload that never ends leaves the unit
+        "reloading" and the next `systemctl reload` hanging.
+        """
         self._notify.send(RELOADING="1", MONOTONIC_USEC=str(time.monotonic_ns() // 1000))
-        config, problems = await asyncio.to_thread(validate, self.path)
+        status: str | None = None
+        try:
+            status = await self._reload_map()
+        # The reload task is a boundary like a device task: the old graph runs on whatever the new map did.
+        except Exception as exc:
+            log.error("reload failed; the old map runs on", map=self.path, error=repr(exc), exc_info=exc)
+            status = f"reload failed: {type(exc).__name__}; the old map runs on"
+        finally:
+            self._snapshot = None  # the next status shows the new graph, not one from before the reload
+            self._notify.send(READY="1", STATUS=status or self.gateway.summary())
+
+    async def _reload_map(self) -> str | None:
+        """The reload itself; a STATUS= line when the map was refused, None when it was swapped in."""
+        try:
+            config, problems = await asyncio.to_thread(validate, self.path)
+            errors = [str(p) for p in problems if not p.warning]
+        # validate() reports problems rather than raising; a parser that raises anyway (a bug) is a refusal too.
+        except Exception as exc:
+            config, errors = None, [f"{self.path}: the map could not be parsed: {type(exc).__name__}: {exc}"]
         if config is None:
-            log.error("reload refused: the new map is invalid; the old one keeps running",
-                      problems=[str(p) for p in problems if not p.warning])
-        else:
-            await self.gateway.reload(config)
-            if self.zenoh is not None:
-                await self.zenoh.reload(config)
-            elif config.zenoh is not None:
-                log.warning("the map's new zenoh: section takes effect at the next restart")
-        self._notify.send(READY="1", STATUS=self.gateway.summary())
+            errors = errors or [f"{self.path}: invalid map"]
+            log.error("reload refused", map=self.path, errors=len(errors), problems=errors)
+            return f"reload refused: {len(errors)} error(s) in {self.path}; the old map runs on"
+        await self.gateway.reload(config)
+        if self.zenoh is not None:
+            await self.zenoh.reload(config)
+        elif config.zenoh is not None:
+            log.warning("the map's new zenoh: section takes effect at the next restart")
+        return None
 
     async def _health(self) -> None:
         """Measure loop lag; feed the watchdog only while every device task is alive and the loop is not stalled."""
@@ -150,6 +199,42 @@ class Daemon:
             if summary != last_status:
                 self._notify.send(STATUS=summary)
                 last_status = summary
+
+
+def raise_fd_limit() -> int:
+    """Raise the soft RLIMIT_NOFILE to the hard one (systemd's default soft limit is 1,024); the soft limit."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or soft < hard:
+        target = hard if hard != resource.RLIM_INFINITY else max(soft, 65536)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError) as exc:
+            log.warning("could not raise the descriptor limit", soft=soft, hard=hard, error=str(exc))
+    return soft
+
+
+def _open_fds() -> int:
+    try:
+        return len(os.listdir("/proc/self/fd"))
+    except OSError:
+        return 0  # no /proc: count nothing, the reserve still applies
+
+
+def control_clients() -> int:
+    """How many control clients fit beside a reserve of descriptors for segments and reconnects.
+
+    The control socket can hold max_clients plus a burst of BACKLOG accepted-then-refused connections; what is
+    left above the descriptors open now and FD_RESERVE bounds max_clients (MAX_CLIENTS at most, 1 at least),
+    so no client can bring the daemon to EMFILE, where a segment that must be re-created cannot be.
+    """
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    free = soft - _open_fds() - FD_RESERVE - BACKLOG
+    clients = max(1, min(MAX_CLIENTS, free))
+    if clients < MAX_CLIENTS:
+        log.warning("few descriptors: the control socket serves fewer clients at once", limit=soft,
+                    clients=clients, wanted=MAX_CLIENTS)
+    return clients
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -173,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         return EX_CONFIG
     if args.check:
         return 0
+    raise_fd_limit()
     return asyncio.run(Daemon(config, path, args.control_socket).run())
 
 
