@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Install the Debian packages the test suite needs, only those missing: gcc, socat, systemd-analyze, and ROS 1
+# Install the Debian packages the test suite needs, only those missing: gcc, socat, systemd-analyze, strace, and ROS 1
 # (Debian's own roscpp, catkin, roscore, rostopic and the message packages the generated ROS 1 package uses).
 set -euo pipefail
 need=()
 command -v gcc >/dev/null || need+=(gcc libc6-dev)
 command -v socat >/dev/null || need+=(socat)
 command -v systemd-analyze >/dev/null || need+=(systemd)
+command -v strace >/dev/null || need+=(strace)   # the unit's syscall filter against a trace of the daemon
 command -v g++ >/dev/null || need+=(g++)
 command -v cmake >/dev/null || need+=(cmake)
 command -v catkin_make >/dev/null || need+=(catkin)

@@ -5,7 +5,10 @@
 #   sudo GATEWAYD_USER=ros tools/install.sh    # run as the ROS user: needed with unmodified robin_bridge
 #
 # Variables: PREFIX (/opt/gatewayd), ETC (/etc/gatewayd), UNIT_DIR (/etc/systemd/system), GATEWAYD_USER,
-# SHM_GROUP (group that may read/write segments; default the user's group), NO_SYSTEMCTL=1 to skip systemctl.
+# SHM_GROUP (group that may read/write segments; default the user's group), NO_SYSTEMCTL=1 to skip systemctl,
+# IP_ALLOW (more addresses or subnets for the unit's IP allow-list, space-separated: zenoh peers that connect in),
+# PACKAGE (what pip installs: this checkout, or a built wheel), PIP_ARGS (more pip install arguments, e.g.
+# "--no-index --find-links /media/usb/wheels" on a board without internet).
 set -euo pipefail
 src=$(cd "$(dirname "$0")/.." && pwd)
 PREFIX=${PREFIX:-/opt/gatewayd}
@@ -31,7 +34,8 @@ if getent group dialout >/dev/null && ! id -nG "$USER_NAME" | grep -qw dialout; 
 fi
 
 "$PYTHON" -m venv "$PREFIX/venv"
-"$PREFIX/venv/bin/pip" install -q --upgrade "$src"
+# shellcheck disable=SC2086 # PIP_ARGS is a list of arguments
+"$PREFIX/venv/bin/pip" install -q --upgrade ${PIP_ARGS:-} "${PACKAGE:-$src}"
 
 install -d -m 0755 "$ETC"
 if [ ! -e "$ETC/gatewayd.yaml" ]; then
@@ -60,6 +64,19 @@ printf '# Written by tools/install.sh: keep gatewayd segments across logouts (do
   > "$LOGIND_DIR/gatewayd.conf"
 
 "$PREFIX/venv/bin/gatewayctl" validate "$ETC/gatewayd.yaml" || echo "warning: $ETC/gatewayd.yaml has errors; fix them before starting"
+
+# The unit allows IP to loopback only; the map's Modbus hosts and zenoh endpoints are allowed here, each as a
+# single address (docs/install.md, "The unit"). Host names are resolved now: re-run this script if they move.
+allow=()
+for net in ${IP_ALLOW:-}; do allow+=(--allow "$net"); done
+if "$PREFIX/venv/bin/gatewayctl" unit-network "$ETC/gatewayd.yaml" "${allow[@]}" -o "$dropin/20-network.conf.new"; then
+  mv "$dropin/20-network.conf.new" "$dropin/20-network.conf"
+  chmod 0644 "$dropin/20-network.conf"
+else
+  rm -f "$dropin/20-network.conf.new"
+  echo "warning: $dropin/20-network.conf not written (the map has errors) and left as it was: on a first" \
+       "install gatewayd reaches loopback only; fix the map and run this script again" >&2
+fi
 if [ -z "${NO_SYSTEMCTL:-}" ]; then
   systemctl daemon-reload
   systemctl enable gatewayd.service
