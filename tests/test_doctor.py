@@ -196,11 +196,11 @@ def doctor_as(world: World, setup: Setup) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=TIMEOUT, check=False, cwd=REPO)
 
 
-def assert_refused(out: str, world: World, name: str, ros: str) -> None:
+def assert_refused(out: str, world: World, name: str, ros: str, value: int = 2) -> None:
     """doctor's FAIL line for data object `name`, and the three ways out spelled out."""
     line = f"FAIL: /dev/shm/{name}: owner {world.daemon_user}:{world.group} mode 0660: robin_bridge running as {ros}"
     assert line in out, out
-    assert "gets EACCES from shm_open(O_CREAT | O_RDWR)" in out and "fs.protected_regular = 2" in out
+    assert "gets EACCES from shm_open(O_CREAT | O_RDWR)" in out and f"fs.protected_regular = {value} refuses" in out
     assert "its sem_open is not refused" in out
     assert f"`sudo GATEWAYD_USER={ros} tools/install.sh` (docs/install.md)" in out
     assert "`echo fs.protected_regular=0 | sudo tee /etc/sysctl.d/99-zz-gatewayd.conf && sudo sysctl --system`" in out
@@ -209,11 +209,13 @@ def assert_refused(out: str, world: World, name: str, ros: str) -> None:
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.parametrize("value", [1, 2])
 def test_robin_open_refused_and_doctor_reports_it(
-    world: World, setup: Setup, protected_regular: Callable[[int], None], capsys: pytest.CaptureFixture[str]
+    world: World, setup: Setup, protected_regular: Callable[[int], None], capsys: pytest.CaptureFixture[str],
+    value: int,
 ) -> None:
-    """protected_regular=2: the ROS user's O_CREAT shm_open of the daemon user's 0660 segment is EACCES, doctor FAILs"""
-    protected_regular(2)
+    """protected_regular 1 or 2: the ROS user's O_CREAT shm_open of a 0660 segment is EACCES and doctor FAILs."""
+    protected_regular(value)
     first, second = setup.names
     with gatewayd_as(world, setup):
         assert robin_open(world, first, world.ros_user) == {"sem_open": "ok", "shm_open": "EACCES"}
@@ -221,13 +223,13 @@ def test_robin_open_refused_and_doctor_reports_it(
         result = doctor_as(world, setup)
         assert result.returncode == 1, result.stdout + result.stderr
         out = result.stdout
-        assert_refused(out, world, first, world.ros_user)
+        assert_refused(out, world, first, world.ros_user, value)
         assert f"fix: as for /dev/shm/{first} above" in out
         assert f"  ok: /dev/shm/{first}.meta: owner" in out and f"  ok: /dev/shm/sem.{first}: owner" in out
         assert "checked for you" in out and "doctor: 2 problem(s)" in out
         assert main(["doctor", "--ros-user", world.ros_user, str(setup.map)]) == 1  # root checking for B
         root_out = capsys.readouterr().out
-        assert_refused(root_out, world, second, world.ros_user)
+        assert_refused(root_out, world, second, world.ros_user, value)
         assert "checked for you" not in root_out
 
 

@@ -229,9 +229,13 @@ def segment_findings(config: Config, ros: str | None = None, sysctl: Path = SYSC
     if isinstance(user, Finding):
         out.append(user)
     value = read_sysctl(sysctl)
+    try:
+        shm_dir = SHM.stat()
+    except OSError as e:
+        return [*out, Finding("FAIL", f"{SHM}: {e.strerror}", "POSIX shared memory needs a tmpfs on /dev/shm")]
     checks = _Checks(shm.mode, shm.group, want_gid, _daemon_uid(config, out),
                      user if isinstance(user, RosUser) else None,
-                     DEBIAN_PROTECTED_REGULAR if value is None else value, SHM.stat())
+                     DEBIAN_PROTECTED_REGULAR if value is None else value, shm_dir)
     first_refused: Path | None = None
     for _, segment in config.segments():
         data = SHM / segment.name
