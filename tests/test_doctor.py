@@ -173,8 +173,11 @@ def gatewayd_as(world: World, setup: Setup) -> Iterator[subprocess.Popen[bytes]]
         env = {**os.environ, "NOTIFY_SOCKET": str(notify_path), "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
         try:
-            while b"READY=1" not in notify.recv(4096):
-                pass
+            try:
+                while b"READY=1" not in notify.recv(4096):
+                    pass
+            except TimeoutError:
+                raise AssertionError(f"gatewayd sent no READY=1: {(setup.run_dir / 'log').read_text()}") from None
             yield proc
         finally:
             if proc.poll() is None:
