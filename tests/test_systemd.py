@@ -181,3 +181,71 @@ async def test_watchdog_fed_through_long_device_timeouts(tmp_path: Path, monkeyp
             plc.delay = 0.0
     finally:
         sock.close()
+
+
+NET_MAP = """
+buses:
+  plc: {kind: modbus_tcp, host: 192.0.2.10, port: 502}
+  meter: {kind: modbus_udp, host: 2001:db8::7, port: 502}
+  gateway485: {kind: modbus_rtu_over_tcp, host: io-gateway.cell, port: 4001}
+  local: {kind: modbus_tcp, host: localhost, port: 1502}
+devices:
+  d:
+    bus: plc
+    poll: 100ms
+    segments:
+      net_state:
+        direction: to_ros
+        fields:
+          v: {type: UINT, from: {holding: 0}}
+zenoh:
+  connect: [tcp/198.51.100.20:7447, "tcp/[2001:db8::20]:7447"]
+  listen: [tcp/0.0.0.0:7448]
+"""
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze (tools/deps.sh)")
+def test_network_dropin_allows_the_maps_hosts_and_verifies(tmp_path: Path) -> None:
+    """The generated drop-in allows loopback and each host of the map as one address; unit plus drop-in verify and
+    still score <= 2.0; a broken drop-in is reported (so verify did read it)."""
+    from gatewayd.config import load
+    from gatewayd.ctl import unitnet
+
+    (tmp_path / "gatewayd.yaml").write_text(NET_MAP)
+    (tmp_path / "resolv.conf").write_text("nameserver 127.0.0.53\nnameserver 192.0.2.53\n")
+    config = load(tmp_path / "gatewayd.yaml")
+    names = {"io-gateway.cell": ["192.0.2.77"]}  # an install-time lookup of a name no DNS here knows
+    plan = unitnet.plan(config, allow=["10.20.0.0/16"], resolver=lambda host: names.get(host)
+                        or unitnet.resolve(host), resolv_conf=tmp_path / "resolv.conf")
+    text = unitnet.render(config, plan)
+    allowed = {line.split("=", 1)[1] for line in text.splitlines() if line.startswith("IPAddressAllow=")}
+    assert allowed == {"localhost", "192.0.2.10/32", "2001:db8::7/128", "192.0.2.77/32", "198.51.100.20/32",
+                       "2001:db8::20/128", "192.0.2.53/32", "10.20.0.0/16"}, text
+    warnings = "\n".join(plan.warnings)
+    assert "io-gateway.cell resolved now to 192.0.2.77" in warnings and "DHCP" in warnings
+    assert "listens on tcp/0.0.0.0:7448" in warnings
+    unit = _render(tmp_path, str(Path(sys.executable).with_name("gatewayd")))
+    dropins = tmp_path / "gatewayd.service.d"
+    dropins.mkdir()
+    (dropins / unitnet.DROPIN).write_text(text)
+    result = _verify(unit)
+    assert result.returncode == 0 and unitnet.DROPIN not in result.stderr, result.stderr
+    assert _exposure(unit) <= 2.0
+    (dropins / unitnet.DROPIN).write_text(text + "IPAddressAllow=192.0.2.300\n")
+    assert unitnet.DROPIN in _verify(unit).stderr
+
+
+@pytest.mark.timeout(30)
+def test_unit_network_command_prints_the_dropin(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`gatewayctl unit-network MAP --allow NET` prints the drop-in, warnings on stderr; a bad --allow is a usage
+    error."""
+    from gatewayd.ctl.main import main
+
+    (tmp_path / "gatewayd.yaml").write_text(NET_MAP.replace("io-gateway.cell", "192.0.2.77"))
+    assert main(["unit-network", str(tmp_path / "gatewayd.yaml"), "--allow", "203.0.113.0/24"]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("# Written by tools/install.sh") and "[Service]" in out
+    assert "IPAddressAllow=192.0.2.77/32" in out and "IPAddressAllow=203.0.113.0/24" in out
+    assert "warning: zenoh listens on tcp/0.0.0.0:7448" in err
+    assert main(["unit-network", str(tmp_path / "gatewayd.yaml"), "--allow", "not-a-net"]) == 64
