@@ -45,11 +45,16 @@ class Sink(Protocol):
     has one of these keys is updated; each segment touched is packed and published at once, GOOD. A key no
     field uses is ignored. `lost(quality, reason)`: the device stopped answering or vanished (COMM_LOST), or
     reports an error of its own (DEVICE_ERROR); its to_ros segments say so until the next publish.
+    `outputs_dropped(reason)`: the device no longer holds the commands it was sent (a drive halted, faulted,
+    rebooted, or was enabled from zero): the next command is sent again even if its value is unchanged, so a
+    result of APPLIED keeps meaning the device has that value.
     """
 
     def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None: ...
 
     def lost(self, quality: Quality, reason: str) -> None: ...
+
+    def outputs_dropped(self, reason: str) -> None: ...
 
 
 class SampleDriver(Protocol):

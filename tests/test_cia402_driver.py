@@ -35,6 +35,7 @@ class Sink:
     values: dict[str, Any] = field(default_factory=dict)
     calls: list[dict[str, Any]] = field(default_factory=list)
     losses: list[tuple[Quality, str]] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
 
     def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
         self.values.update(values)
@@ -42,6 +43,9 @@ class Sink:
 
     def lost(self, quality: Quality, reason: str) -> None:
         self.losses.append((quality, reason))
+
+    def outputs_dropped(self, reason: str) -> None:
+        self.dropped.append(reason)
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gatewayd.model import Direction, Encoding, Field, Prim, Register, Scalar, Segment, Table
+from gatewayd.model import Direction, Encoding, Field, Prim, Register, Result, Scalar, Segment, Table
 from gatewayd.runtime.commands import CommandTracker, Deadman
 
 
@@ -38,7 +38,8 @@ def test_sequence_advance_commands_unchanged_level_value() -> None:
     t.observe({"pulse": False, "speed": 1.0}, seq=3, now=0.0)
     d = t.observe({"pulse": False, "speed": 1.0}, seq=4, now=0.1)
     assert d.writes == {"speed": 1.0} and d.seq == 4 and d.seq_advanced
-    # Same value, sequence advancing again: the device already has it from us.
+    t.settle(d.writes, {"speed": Result.APPLIED})
+    # Same value, sequence advancing again: the device acknowledged it, so it has it from us.
     assert t.observe({"pulse": False, "speed": 1.0}, seq=5, now=0.2).writes == {}
 
 
@@ -47,7 +48,9 @@ def test_once_field_written_only_on_change() -> None:
     t = CommandTracker(_segment())
     t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
     # The first advance also makes the held level value a command; the pulse goes out on its change.
-    assert t.observe({"pulse": True, "speed": 0.0}, seq=1, now=0.1).writes == {"pulse": True, "speed": 0.0}
+    first = t.observe({"pulse": True, "speed": 0.0}, seq=1, now=0.1).writes
+    assert first == {"pulse": True, "speed": 0.0}
+    t.settle(first, {"pulse": Result.APPLIED, "speed": Result.APPLIED})
     assert t.observe({"pulse": True, "speed": 0.0}, seq=2, now=0.2).writes == {}
     assert t.observe({"pulse": False, "speed": 0.0}, seq=3, now=0.3).writes == {"pulse": False}
     assert "pulse" not in t.replay_values()
@@ -127,3 +130,62 @@ def test_constants_are_settings_not_commands() -> None:
     t.observe({"pulse": False, "speed": 0.0, "watchdog_ms": 0}, seq=0, now=0.0)
     d = t.observe({"pulse": False, "speed": 0.0, "watchdog_ms": 9999}, seq=1, now=0.1)
     assert "watchdog_ms" not in d.writes
+
+
+def test_refused_or_failed_value_is_sent_again_at_the_next_advance() -> None:
+    """A value is delivered only when the device acknowledged it: after REFUSED or DEVICE_ERROR the same value,
+    re-sent with a new writer sequence, is written again (it used to be answered APPLIED without a write)."""
+    for outcome in (Result.REFUSED, Result.DEVICE_ERROR):
+        t = CommandTracker(_segment())
+        t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+        first = t.observe({"pulse": False, "speed": 1.5}, seq=1, now=0.1)
+        assert first.writes == {"speed": 1.5}
+        t.settle(first.writes, {"speed": outcome})
+        again = t.observe({"pulse": False, "speed": 1.5}, seq=2, now=0.2)
+        assert again.writes == {"speed": 1.5}, outcome
+        t.settle(again.writes, {"speed": Result.APPLIED})
+        assert t.observe({"pulse": False, "speed": 1.5}, seq=3, now=0.3).writes == {}
+        assert t.standing_result() is Result.APPLIED
+
+
+def test_clamped_value_keeps_answering_clamped() -> None:
+    """A clamped value re-sent unchanged is not written again, and every advance is still answered CLAMPED."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    d = t.observe({"pulse": False, "speed": 3.0}, seq=1, now=0.1)
+    t.settle(d.writes, {"speed": Result.CLAMPED})
+    for seq in range(2, 5):
+        assert t.observe({"pulse": False, "speed": 3.0}, seq=seq, now=0.1 * seq).writes == {}
+        assert t.standing_result() is Result.CLAMPED
+
+
+def test_invalidate_sends_level_values_again_but_never_replays_pulses() -> None:
+    """After the device dropped its outputs (reconnect, drive re-enabled) the next advance re-sends the level
+    value; a once field still needs an edge."""
+    t = CommandTracker(_segment())
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    d = t.observe({"pulse": True, "speed": 2.0}, seq=1, now=0.1)
+    t.settle(d.writes, {"pulse": Result.APPLIED, "speed": Result.APPLIED})
+    assert t.observe({"pulse": True, "speed": 2.0}, seq=2, now=0.2).writes == {}
+    t.invalidate()
+    assert t.observe({"pulse": True, "speed": 2.0}, seq=3, now=0.3).writes == {"speed": 2.0}
+
+
+def test_holding_safe_until_a_command_is_delivered() -> None:
+    """Safe values written (deadman, startup) are what the device holds until a command is delivered."""
+    t = CommandTracker(_segment(deadman=0.5))
+    t.observe({"pulse": False, "speed": 0.0}, seq=0, now=0.0)
+    d = t.observe({"pulse": False, "speed": 1.0}, seq=1, now=0.1)
+    t.settle(d.writes, {"speed": Result.APPLIED})
+    assert not t.holding_safe
+    fired = t.observe({"pulse": False, "speed": 1.0}, seq=1, now=1.0)
+    assert fired.fired
+    t.applied_safe(fired.writes)
+    assert t.holding_safe
+    back = t.observe({"pulse": False, "speed": 1.0}, seq=2, now=1.1)
+    assert back.writes == {"speed": 1.0}  # the device has 0.0 now: the same 1.0 is a new command
+    t.settle(back.writes, {"speed": Result.REFUSED})
+    assert t.holding_safe  # refused: the device still holds the safe value
+    again = t.observe({"pulse": False, "speed": 1.0}, seq=3, now=1.2)
+    t.settle(again.writes, {"speed": Result.APPLIED})
+    assert not t.holding_safe

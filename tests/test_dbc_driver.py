@@ -116,6 +116,7 @@ class Recorder:
     def __init__(self) -> None:
         self.samples: list[tuple[dict[str, Value], float | None]] = []
         self.losses: list[tuple[Quality, str]] = []
+        self.dropped: list[str] = []
         self.changed = asyncio.Event()
 
     def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
@@ -124,6 +125,9 @@ class Recorder:
 
     def lost(self, quality: Quality, reason: str) -> None:
         self.losses.append((quality, reason))
+
+    def outputs_dropped(self, reason: str) -> None:
+        self.dropped.append(reason)
 
     async def wait(self, count: int, timeout: float = 3.0) -> None:
         deadline = time.monotonic() + timeout

@@ -55,12 +55,16 @@ class Recorder:
     def __init__(self) -> None:
         self.samples: list[dict[str, Value]] = []
         self.losses: list[tuple[Quality, str]] = []
+        self.dropped: list[str] = []
 
     def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
         self.samples.append(dict(values))
 
     def lost(self, quality: Quality, reason: str) -> None:
         self.losses.append((quality, reason))
+
+    def outputs_dropped(self, reason: str) -> None:
+        self.dropped.append(reason)
 
 
 def _config(tmp_path: Path, protocol: str, request: str = "") -> Config:

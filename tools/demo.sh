@@ -57,7 +57,13 @@ hold_pid=$!
 # Drive the robot as navigation would: enable both wheel drives (a wheel_ctl pulse), then hold a slow forward
 # twist in the deadman-guarded wheel_cmd segment. When the demo ends the hold stops, the deadman fires and
 # gatewayd stops both wheels (zero velocity and quick stop).
-"$BIN/gatewayctl" --config "$MAP" write wheel_ctl enable=true >"$run/wheels.log" 2>&1
+# `enable` is a once field: it acts on a change to true, so it is pulsed false -> true (segments left by an
+# earlier run may still hold true, which would be no edge), and retried until the drives have booted.
+for _ in $(seq 50); do
+  "$BIN/gatewayctl" --config "$MAP" write wheel_ctl enable=false >>"$run/wheels.log" 2>&1 || true
+  "$BIN/gatewayctl" --config "$MAP" write wheel_ctl enable=true >>"$run/wheels.log" 2>&1 && break
+  sleep 0.2
+done
 "$BIN/gatewayctl" --config "$MAP" write wheel_cmd linear=0.2 angular=0.0 --hold >>"$run/wheels.log" 2>&1 &
 wheels_pid=$!
 echo "gatewayd is running (pid $gw_pid). Showing 'gatewayctl dump conveyor --watch'; Ctrl-C stops the demo."

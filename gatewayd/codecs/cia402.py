@@ -184,9 +184,16 @@ def counts_per_rad(encoder_cpr: int, gear_ratio: float) -> float:
     return encoder_cpr * gear_ratio / (2.0 * math.pi)
 
 
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1  # the range of 0x60FF target velocity on the wire
+
+
 def to_counts(rad_per_s: float, encoder_cpr: int, gear_ratio: float, invert: bool = False) -> int:
-    """A wheel speed in rad/s as the drive's target velocity in increments/s (rounded, sign per `invert`)."""
-    counts = round(rad_per_s * counts_per_rad(encoder_cpr, gear_ratio))
+    """A wheel speed in rad/s as the drive's target velocity in increments/s (rounded, sign per `invert`);
+    ValueError when it is not a finite number of increments (check INT32_MIN..INT32_MAX before sending)."""
+    raw = rad_per_s * counts_per_rad(encoder_cpr, gear_ratio)
+    if not math.isfinite(raw):
+        raise ValueError(f"{rad_per_s!r} rad/s is not a finite number of increments/s")
+    counts = round(raw)
     return -counts if invert and counts else counts
 
 

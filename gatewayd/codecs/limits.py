@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gatewayd.codecs.modbus import round_half_away
+from gatewayd.codecs.modbus import field_bounds, round_half_away
 from gatewayd.model import Array, CType, Field, OnRange, Prim, Result, Scalar, String, Value
 
 
@@ -70,9 +70,10 @@ def _scalar(prim: Prim, field: Field, value: Value) -> tuple[Value, str | None]:
         raise _Refused(f"{value!r} is not a finite number")
     x: int | float = value
     reason = None
-    low, high = field.minimum, field.maximum
+    low, high = field_bounds(prim, field)
     if (low is not None and x < low) or (high is not None and x > high):
-        bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+        shown_low = "-inf" if field.minimum is None else field.minimum
+        bounds = f"[{shown_low}, {'inf' if field.maximum is None else field.maximum}]"
         if field.on_range is OnRange.REFUSE:
             raise _Refused(f"{value!r} is outside {bounds}")
         x = min(max(x, low if low is not None else x), high if high is not None else x)

@@ -327,6 +327,24 @@ def _scaled(raw: int | float, scale: float, offset: float) -> int | float:
     return raw * scale + offset
 
 
+_F32 = struct.Struct("=f")
+
+
+def field_bounds(prim: Prim, field: Field) -> tuple[int | float | None, int | float | None]:
+    """The field's `min`/`max` in the field's own type: a REAL's as float32, so `max: 3.14` admits the 3.14 a
+    REAL field holds (3.1400001 as a double) instead of refusing the map's own maximum."""
+    low, high = field.minimum, field.maximum
+    if prim is not Prim.REAL:
+        return low, high
+    return _as_f32(low), _as_f32(high)
+
+
+def _as_f32(x: int | float | None) -> int | float | None:
+    if x is None or not math.isfinite(x) or abs(x) > FLT_MAX:
+        return x
+    return float(_F32.unpack(_F32.pack(x))[0])
+
+
 def round_half_away(x: float) -> int:
     """Round to the nearest integer, halves away from zero (2.5 -> 3, -2.5 -> -3), as PLC engineers expect."""
     return math.floor(x + 0.5) if x >= 0 else -math.floor(-x + 0.5)
@@ -394,9 +412,10 @@ def _encode_scalar(
         _put(words, reg, packed)
         return to_prim(prim, int(flag)), None
     reason = None
-    low, high = field.minimum, field.maximum
+    low, high = field_bounds(prim, field)
     if (low is not None and x < low) or (high is not None and x > high):
-        bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+        shown_low = "-inf" if field.minimum is None else field.minimum
+        bounds = f"[{shown_low}, {'inf' if field.maximum is None else field.maximum}]"
         if field.on_range is OnRange.REFUSE:
             raise EncodeError(f"{value!r} is outside {bounds}")
         clamped = min(max(x, low if low is not None else x), high if high is not None else x)

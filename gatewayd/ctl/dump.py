@@ -58,7 +58,13 @@ def segment_state(segment: Segment) -> dict[str, Any]:
         fields={f.name: {"value": _jsonable(values.get(f.name)), "unit": f.unit} for f in segment.fields},
     )
     if segment.direction is Direction.TO_DEVICE:
-        entry.update(writer_seq=meta.writer_seq, applied_seq=meta.applied_seq, result=meta.result.name)
+        holding = meta.valid and meta.holding_safe
+        entry.update(writer_seq=meta.writer_seq, applied_seq=meta.applied_seq, result=meta.result.name,
+                     holding_safe=holding)
+        if holding:  # what the device has is the map's safe values, not what the segment holds
+            for f in segment.fields:
+                if f.safe is not None:
+                    entry["fields"][f.name]["device"] = _jsonable(f.safe)
     return entry
 
 
@@ -165,6 +171,9 @@ def render(state: dict[str, Any]) -> str:
         head = f"  {name} ({seg['direction']}): {seg['quality']}, age {age}, seq {seg['seq']}"
         if seg["direction"] == Direction.TO_DEVICE.value:
             head += f", writer seq {seg['writer_seq']}, last command {seg['applied_seq']}: {seg['result']}"
+            if seg.get("holding_safe"):
+                head += ("\n    THE DEVICE HOLDS THE SAFE VALUES (deadman fired, or no command delivered since "
+                         "gatewayd started or reconnected); a new command (writer seq advance) replaces them")
         if not seg["daemon_alive"]:
             head += "  [gatewayd not running: no heartbeat]"
         if not seg["layout_ok"]:
@@ -176,7 +185,8 @@ def render(state: dict[str, Any]) -> str:
         width = max((len(f) for f in seg["fields"]), default=0)
         for field, fv in seg["fields"].items():
             unit = f" {fv['unit']}" if fv["unit"] else ""
-            lines.append(f"    {field:<{width}}  {_fmt(fv['value'])}{unit}")
+            device = f"   (device has {_fmt(fv['device'])}{unit})" if "device" in fv else ""
+            lines.append(f"    {field:<{width}}  {_fmt(fv['value'])}{unit}{device}")
     return "\n".join(lines)
 
 

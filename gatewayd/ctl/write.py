@@ -141,12 +141,21 @@ def run(
         print(f"gatewayctl: {exc}", file=sys.stderr)
         return EX_USAGE
     layout = layout_of(segment)
+    before = layout.unpack(client.read(segment_name, layout).data)
+    no_edge = [f.name for f in segment.fields if f.once and f.name in values and before.get(f.name) == values[f.name]]
     seq = client.write(segment_name, layout, values)
     # An advance of the writer sequence commands every level field: show the whole command, not just the change.
     now = layout.unpack(client.read(segment_name, layout).data)
     shown = ", ".join(f"{f.name}={now.get(f.name)!r}" for f in segment.fields if f.target is not None)
     print(f"{segment_name}: wrote {', '.join(values)} as writer seq {seq}; the command is now: {shown}")
+    for name in no_edge:
+        print(f"note: {segment_name}.{name} already held {values[name]!r}: a once field acts on a change, so this "
+              f"write sent nothing for it; write {name}={_opposite(values[name])} first to make an edge",
+              file=sys.stderr)
     rc = _await_report(segment_name, layout, seq, wait)
+    if no_edge and rc == 0 and set(no_edge) == set(values):
+        print(f"{segment_name}: nothing changed: no edge on {', '.join(no_edge)}, nothing was sent")
+        rc = 1
     if hold is None:
         if segment.deadman is not None:
             print(f"note: {segment_name} has a {segment.deadman * 1000:g} ms deadman: gatewayd writes its safe "
@@ -171,6 +180,10 @@ def _hold(name: str, layout: Layout, values: dict[str, Value], seconds: float, d
     return 0
 
 
+def _opposite(value: Value) -> str:
+    return "false" if value in (True, 1) else "true" if value in (False, 0) else "<another value>"
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -179,7 +192,7 @@ def _await_report(name: str, layout: Layout, seq: int, wait: float) -> int:
     deadline = time.monotonic() + wait
     while time.monotonic() < deadline:
         meta = client.read(name, layout).meta
-        if meta.applied_seq >= seq and meta.result is not Result.NONE:
+        if (meta.applied_seq - seq) & client.SEQ_MASK < 2**63 and meta.result is not Result.NONE:  # at or past seq
             print(f"{name}: gatewayd reports {meta.result.name} for seq {meta.applied_seq}")
             return 0 if meta.result in (Result.APPLIED, Result.CLAMPED) else 1
         time.sleep(0.02)  # polling the sidecar for the daemon's report, bounded by `wait`

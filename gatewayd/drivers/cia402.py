@@ -21,6 +21,7 @@ gathered and published as one snapshot when the last of them is in.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -58,6 +59,8 @@ class DriveGroup:
         self._tasks: set[asyncio.Task[None]] = set()
         self._closed = False
         self._listening = False
+        self._was_enabled = False
+        self.speed_limit: float | None = self.settings.max_wheel_speed  # rad/s at the wheel; EDS default at start
         self._log = log.bind(device=device.name)
 
     # -- lifecycle ------------------------------------------------------------------------------------------
@@ -74,11 +77,17 @@ class DriveGroup:
         for drive in self.drives.values():
             drive.detach()
         self.drives = {}
+        limits: list[float] = []
         for spec in self.settings.drives:
             od = await asyncio.to_thread(canopen.import_od, str(spec.eds), spec.node)
             drive = Drive(spec, self.settings, od, self.net, self)
             drive.subscribe()
             self.drives[spec.role] = drive
+            if (limit := eds_speed_limit(od, self.settings.encoder_cpr, self.settings.gear_ratio)) is not None:
+                limits.append(limit)
+        if self.settings.max_wheel_speed is None and limits:
+            self.speed_limit = min(limits)  # the map sets none: the slowest drive's own maximum
+        self._was_enabled = False
         for drive in self.drives.values():
             await drive.boot()
         sink.publish(self._snapshot(), time.time())
@@ -117,6 +126,7 @@ class DriveGroup:
         for key in CONTROL_KEYS:
             if values.get(key) is True or values.get(key) == 1:
                 self._log.info("drive control", command=key)
+                self._dropped(f"drive control {key}")  # every goal change starts from zero velocity
                 for drive in self.drives.values():
                     if key == "fault_reset":
                         drive.fault_reset()
@@ -129,22 +139,53 @@ class DriveGroup:
         return Result.APPLIED
 
     def _motion(self, values: Mapping[str, Value]) -> Result:
-        speeds = self._speeds(values)
+        """Wheel speeds to the drives: CLAMPED to the speed limit, REFUSED (and every drive set to zero, the
+        safe value) when a speed cannot be represented on the wire or a drive is not enabled."""
+        try:
+            speeds, clamped = self._speeds(values)
+        except ValueError as exc:
+            self._log.warning("motion command refused; drives set to zero", reason=str(exc))
+            for drive in self.drives.values():
+                drive.set_velocity(0.0)
+            return Result.REFUSED
         following = all(self.drives[role].set_velocity(speed) for role, speed in speeds.items()
                         if role in self.drives)
-        return Result.APPLIED if following else Result.REFUSED
+        if not following:
+            return Result.REFUSED
+        return Result.CLAMPED if clamped else Result.APPLIED
 
-    def _speeds(self, values: Mapping[str, Value]) -> dict[str, float]:
+    def _speeds(self, values: Mapping[str, Value]) -> tuple[dict[str, float], bool]:
+        """Per-drive speeds (rad/s) and whether the limit scaled them; ValueError if they cannot go out."""
         s = self.settings
         if s.kind != "diff_drive":
-            return {"drive": _number(values.get("drive.velocity"))}
-        if "left" in values or "right" in values:
-            left, right = _number(values.get("left")), _number(values.get("right"))
+            speeds = {"drive": _number(values.get("drive.velocity"))}
+        elif "left" in values or "right" in values:
+            speeds = {"left": _number(values.get("left")), "right": _number(values.get("right"))}
         else:
             left, right = sw.wheel_speeds(_number(values.get("linear")), _number(values.get("angular")),
                                           s.wheel_radius, s.track_width)
-        left, right = sw.limit_pair(left, right, s.max_wheel_speed)
-        return {"left": left, "right": right}
+            speeds = {"left": left, "right": right}
+        if not all(math.isfinite(v) for v in speeds.values()):
+            raise ValueError(f"wheel speeds {speeds} are not finite")
+        clamped = False
+        if self.speed_limit is not None:
+            if s.kind == "diff_drive":
+                left, right = sw.limit_pair(speeds["left"], speeds["right"], self.speed_limit)
+                clamped = (left, right) != (speeds["left"], speeds["right"])
+                speeds = {"left": left, "right": right}
+            else:
+                v = speeds["drive"]
+                speeds["drive"] = max(-self.speed_limit, min(self.speed_limit, v))
+                clamped = speeds["drive"] != v
+        for role, speed in speeds.items():
+            counts = sw.to_counts(speed, s.encoder_cpr, s.gear_ratio)
+            if not sw.INT32_MIN <= counts <= sw.INT32_MAX:
+                raise ValueError(f"{role} wheel speed {speed:g} rad/s is {counts} increments/s: beyond int32")
+        return speeds, clamped
+
+    def _dropped(self, reason: str) -> None:
+        if self._sink is not None:
+            self._sink.outputs_dropped(reason)
 
     async def halt(self, reason: str) -> None:
         """Zero velocity and quick stop on every drive now."""
@@ -152,6 +193,7 @@ class DriveGroup:
 
     def _halt(self, reason: str) -> None:
         self._log.warning("drive halt", reason=reason)
+        self._dropped(reason)
         for drive in self.drives.values():
             drive.set_goal(sw.Goal.QUICK_STOP)
         if self._sink is not None:
@@ -184,7 +226,10 @@ class DriveGroup:
         if self._sink is None:
             return
         if changed:
-            values["enabled"] = self._enabled()
+            values["enabled"] = enabled = self._enabled()
+            if enabled != self._was_enabled:
+                self._was_enabled = enabled  # enabled from zero, or out of operation: nothing sent is held
+                self._dropped("drives enabled" if enabled else f"{role} drive left operation enabled")
         if self.net.config.sync is None or slot < 0:
             self._sink.publish(values, stamp or None)
             return
@@ -253,3 +298,17 @@ class DriveGroup:
 
 def _number(value: Value | None) -> float:
     return float(value) if isinstance(value, int | float) else 0.0
+
+
+def eds_speed_limit(od: canopen.ObjectDictionary, encoder_cpr: int, gear_ratio: float) -> float | None:
+    """The drive's own speed limit as rad/s at the wheel, from its object dictionary's defaults: 0x607F (max
+    profile velocity), else 0x6080 (max motor speed), both in increments/s; None if the EDS has neither."""
+    for index in (0x607F, 0x6080):
+        try:
+            entry = od[index]
+        except KeyError:
+            continue
+        default = getattr(entry, "default", None)
+        if isinstance(default, int | float) and default > 0:
+            return sw.from_counts(int(default), encoder_cpr, gear_ratio)
+    return None

@@ -18,6 +18,7 @@ Every callback here runs on the event loop (canopen's `notify`, fed by the CAN e
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import struct
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -338,14 +339,17 @@ class Drive:
             step = sw.next_controlword(self.state, self.goal)
             self._cw = step if step is not None else sw.holding_controlword(self.state, self.goal)
         moving = self.goal is sw.Goal.ENABLED and self.state is sw.State.ENABLED
-        counts = sw.to_counts(self.target if moving else 0.0, self.settings.encoder_cpr, self.settings.gear_ratio,
-                              self.spec.invert)
         try:
-            self.net.link.send(0x200 + self.id, self.plan.rpdo.encode(self._cw, counts))
-        except TransportError:
-            pass  # the link reports its own loss
-        except struct.error:
-            self._log.warning("drive target out of range", counts=counts)
+            counts = sw.to_counts(self.target if moving else 0.0, self.settings.encoder_cpr,
+                                  self.settings.gear_ratio, self.spec.invert)
+            frame = self.plan.rpdo.encode(self._cw, counts)
+        except (ValueError, struct.error):
+            # The group refuses such targets before they get here; should one slip through, stop, never hold.
+            self._log.warning("drive target out of range; sending zero", target=self.target)
+            self.target = 0.0
+            frame = self.plan.rpdo.encode(self._cw, 0)
+        with contextlib.suppress(TransportError):  # the link reports its own loss
+            self.net.link.send(0x200 + self.id, frame)
 
     def status(self) -> dict[str, Any]:
         """JSON-ready state and counters."""

@@ -5,8 +5,13 @@ Pure state machine, no IO, time passed in. The rules (docs/segments.md, "Command
   sequence advances, or, for a writer that never advances it (unmodified robin_bridge), when its content
   changes from what was seen before.
 - Level fields (setpoints, selections) are written when they change, or when the sequence advances and the
-  device does not have that value from us yet; after a reconnect the level values commanded in this run are
-  written again. `once` fields (pulses, handshakes) are written only when their value changes, never replayed.
+  device does not have that value from us: a value is *delivered* only once the device acknowledged it
+  (`settle` with APPLIED or CLAMPED). A refused or failed value, and every value after a reconnect or
+  anything else that made the device drop what it had (`invalidate`: a drive re-enabled or halted), is sent
+  again at the writer's next advance. After a reconnect the level values commanded in this run are written
+  again. `once` fields (pulses, handshakes) are written only when their value changes, never replayed.
+- An advance that finds every level value delivered is answered with the result those values got (CLAMPED
+  stays CLAMPED for as long as the writer keeps sending the clamped value).
 - The deadman is armed by the first advance of the writer sequence and fires when the sequence stops
   advancing for `deadman` seconds: safe values are written and commands are held until it advances again.
 """
@@ -17,7 +22,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from gatewayd.model import Field, Segment, Value
+from gatewayd.model import Field, Result, Segment, Value
 
 
 class Deadman(enum.Enum):
@@ -54,8 +59,12 @@ class CommandTracker:
         writable = tuple(f for f in segment.fields if f.target is not None or f.point is not None)
         self._fields: tuple[Field, ...] = tuple(f for f in writable if f.constant is None)
         self._constants = {f.name: f.constant for f in writable if f.constant is not None}
+        self._levels = frozenset(f.name for f in self._fields if not f.once)
         self._seen: dict[str, Value] = {}
         self._desired: dict[str, Value] = {}  # level values commanded in this run (for replay)
+        # Level values the device acknowledged, with the result they got: what the device has from us now.
+        self._delivered: dict[str, tuple[Value, Result]] = {}
+        self._holding_safe = False  # the device holds the safe values, not what the segment says
         self._seq: int | None = None
         self._started = False
         self._armed = False
@@ -84,6 +93,16 @@ class CommandTracker:
     def constants(self) -> dict[str, Value]:
         """Fixed device settings (e.g. a communication watchdog), written whenever outputs are restored."""
         return dict(self._constants)
+
+    @property
+    def holding_safe(self) -> bool:
+        """Whether the device holds the safe values (startup, restore, deadman) rather than a writer's command."""
+        return self._holding_safe
+
+    def standing_result(self) -> Result:
+        """The answer to an advance that needs no write: the worst result the delivered level values got."""
+        results = [r for name, (_, r) in self._delivered.items() if name in self._seen]
+        return max(results, default=Result.APPLIED)
 
     def replay_values(self) -> dict[str, Value]:
         """Level values commanded in this run, to write again after a reconnect (nothing once it fired)."""
@@ -140,10 +159,35 @@ class CommandTracker:
             if f.once:
                 if changed:
                     writes[f.name] = value
-            elif changed or (advanced and self._desired.get(f.name) != value):
+            elif changed or (advanced and not self._has(f.name, value)):
                 writes[f.name] = value
                 self._desired[f.name] = value
         return writes
+
+    def _has(self, name: str, value: Value) -> bool:
+        held = self._delivered.get(name)
+        return held is not None and held[0] == value
+
+    def settle(self, values: Mapping[str, Value], results: Mapping[str, Result], *, command: bool = True) -> None:
+        """What became of written values: APPLIED/CLAMPED ones are delivered (the device has them now); any
+        other outcome, or a field missing from `results`, means the device may not have it: sent again at the
+        next advance. `command`: these were a writer's command (or its replay), not safe values."""
+        delivered = False
+        for name, value in values.items():
+            result = results.get(name, Result.DEVICE_ERROR)
+            if result in (Result.APPLIED, Result.CLAMPED):
+                if name in self._levels:
+                    self._delivered[name] = (value, result)
+                delivered = True
+            else:
+                self._delivered.pop(name, None)
+        if delivered and command:
+            self._holding_safe = False
+
+    def invalidate(self) -> None:
+        """The device no longer holds what it was sent (reconnect, reboot, a drive halted or re-enabled): every
+        level value is sent again at the writer's next advance."""
+        self._delivered.clear()
 
     def rebaseline(self) -> None:
         """A peer re-created the segment: zeroed content is a new baseline; anything else is compared as usual
@@ -151,13 +195,17 @@ class CommandTracker:
         self._recreated = True
 
     def forget(self, name: str) -> None:
-        """A level command was refused: do not replay it after a reconnect."""
+        """A level command was refused: do not replay it after a reconnect, and send it again if re-commanded."""
         self._desired.pop(name, None)
+        self._delivered.pop(name, None)
 
     def applied_safe(self, values: Mapping[str, Value]) -> None:
-        """Safe values reached the device: a later equal command must be written again, so drop them."""
-        for name in values:
-            self._desired.pop(name, None)
+        """Safe values reached the device: it holds them now, not this run's commands."""
+        for name, value in values.items():
+            if name in self._levels:
+                self._delivered[name] = (value, Result.APPLIED)
+        if values:
+            self._holding_safe = True
 
 
 def _all_zero(content: Mapping[str, Value]) -> bool:

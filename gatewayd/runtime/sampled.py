@@ -331,16 +331,35 @@ class SampleDeviceTask:
     # -- ROS -> device ------------------------------------------------------------------------------------
 
     async def _restore_outputs(self) -> None:
-        """After a (re)start: constants, safe values, then this run's level commands unless the deadman fired."""
+        """After a (re)start: constants, safe values, then this run's level commands unless the deadman fired.
+        What the device had from us before is unknown now: nothing counts as delivered until written again."""
         now = time.monotonic()
         for slot in self._slots:
             if slot.tracker is None:
                 continue
             slot.tracker.expire(now)
-            for values in (slot.tracker.constants(), slot.tracker.safe_values(), slot.tracker.replay_values()):
-                if values:
-                    await self._write(slot, values)
+            slot.tracker.invalidate()
+            if constants := slot.tracker.constants():
+                await self._write(slot, constants, command=False)
+            if safe := slot.tracker.safe_values():
+                await self._write(slot, safe, command=False, safe=True)
+            if replay := slot.tracker.replay_values():
+                await self._write(slot, replay)
+            await self._show_held(slot)
         self._restore = False
+
+    async def _show_held(self, slot: Slot) -> None:
+        if slot.shm is not None and slot.tracker is not None:
+            await self._guard(slot, slot.shm.hold(slot.tracker.holding_safe))
+
+    def outputs_dropped(self, reason: str) -> None:
+        """The driver says the device no longer holds what it was sent (a drive halted, faulted, rebooted or was
+        re-enabled at zero): every level value is sent again at the writer's next advance, so APPLIED keeps
+        meaning the device has it."""
+        for slot in self._slots:
+            if slot.tracker is not None:
+                slot.tracker.invalidate()
+        self._log.info("device dropped its outputs; the next command is sent again", reason=reason)
 
     async def _commands(self, *, online: bool) -> None:
         now = time.monotonic()
@@ -355,6 +374,7 @@ class SampleDeviceTask:
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
                 if online:
                     await self._exchange(self._deadman(slot, decision.writes))
+                await self._show_held(slot)
                 continue
             if not decision.writes and not decision.seq_advanced:
                 continue
@@ -367,10 +387,11 @@ class SampleDeviceTask:
                 slot.result = Result.DEVICE_ERROR
                 await self._exchange(self._command(slot, decision.writes))
             else:
-                slot.result = Result.APPLIED
+                slot.result = slot.tracker.standing_result()
             quality = Quality.GOOD if online else Quality.COMM_LOST
             await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
             slot.written = True
+            await self._show_held(slot)
 
     async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
         slot.result = await self._write(slot, values, atomic=True)
@@ -378,23 +399,26 @@ class SampleDeviceTask:
     async def _deadman(self, slot: Slot, safe: Mapping[str, Value]) -> None:
         assert slot.tracker is not None and self._driver is not None
         if safe:
-            await self._write(slot, safe)
-            slot.tracker.applied_safe(safe)
+            await self._write(slot, safe, command=False, safe=True)
         await self._driver.halt(f"deadman of {slot.segment.name} fired")
 
-    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
+    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
+                     safe: bool = False) -> Result:
         """Range-check, then hand the values (by point key) to the driver; the worst outcome.
 
-        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is sent."""
-        assert slot.tracker is not None
+        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is sent.
+        The tracker learns what the device now has; a command the driver refuses counts as refused."""
+        tracker = slot.tracker
+        assert tracker is not None
         keyed: dict[str, Value] = {}
-        worst = Result.APPLIED
+        results: dict[str, Result] = {}
         refused: list[str] = []
         for name, value in values.items():
             field = slot.segment.field(name)
             if field.point is None:
                 continue
             checked = limits.check(field, value)
+            results[name] = checked.result
             if checked.result is Result.REFUSED or checked.value is None:
                 refused.append(name)
                 self._log.warning("command refused", segment=slot.segment.name, field=name, reason=checked.reason)
@@ -402,27 +426,49 @@ class SampleDeviceTask:
                 if checked.result is Result.CLAMPED:
                     self.stats.clamped += 1
                 keyed[field.point.key] = checked.value
-            worst = max(worst, checked.result)
+        worst = max(results.values(), default=Result.APPLIED)
         if refused:
             self.stats.refused += 1
             for name in values if atomic else refused:
-                slot.tracker.forget(name)
+                tracker.forget(name)
             if atomic:
                 self._log.warning("command refused whole: nothing sent", segment=slot.segment.name,
                                   refused=refused)
                 return Result.REFUSED
         if not keyed:
+            tracker.settle(values, results, command=command)
             return worst
         if self._driver is None:
+            tracker.settle(values, {}, command=command)
             return Result.DEVICE_ERROR
         try:
             result = await self._driver.command(slot.segment.name, keyed)
         except DeviceError as exc:
             self.stats.device_errors += 1
             self._log.error("command failed", segment=slot.segment.name, error=str(exc))
+            tracker.settle(values, {}, command=command)
+            return Result.DEVICE_ERROR
+        except GatewayError:
+            tracker.settle(values, {}, command=command)
+            raise
+        except Exception as exc:  # a driver bug must cost this command, never the task or the deadman
+            self.stats.device_errors += 1
+            self._log.exception("driver failed on a command; treated as not delivered", segment=slot.segment.name,
+                                error=repr(exc))
+            tracker.settle(values, {}, command=command)
             return Result.DEVICE_ERROR
         self.stats.commands += 1
-        return max(worst, result)
+        if result is Result.REFUSED:
+            self.stats.refused += 1
+        elif result is Result.CLAMPED:
+            self.stats.clamped += 1
+        outcome = max(worst, result)
+        if safe:
+            if outcome in (Result.APPLIED, Result.CLAMPED):
+                tracker.applied_safe({n: v for n, v in values.items() if results.get(n) is not Result.REFUSED})
+        else:
+            tracker.settle(values, {n: max(r, result) for n, r in results.items()}, command=command)
+        return outcome
 
     # -- stop ---------------------------------------------------------------------------------------------
 

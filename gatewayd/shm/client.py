@@ -44,6 +44,9 @@ class Reading:
     locked: bool = True
 
 
+SEQ_MASK = 2**64 - 1
+
+
 class SegmentClient:
     """An open peer handle on an existing segment; `SegmentClient.open(name)`, then read/write, then close."""
 
@@ -135,7 +138,7 @@ class SegmentClient:
             data = bytearray(os.pread(self._data.fd, layout.size, 0))
             for s in slots:
                 data[s.offset : s.offset + s.size] = patch[s.offset : s.offset + s.size]
-            seq = current.writer_seq + 1
+            seq = (current.writer_seq + 1) & SEQ_MASK  # a uint64: wraps to 0 after 2**64 - 1, as C's does
             os.pwrite(self._data.fd, bytes(data), 0)
             os.pwrite(self._meta.fd, sidecar.pack_writer(os.getpid(), seq, time.time_ns()), sidecar.WRITER_OFFSET)
         except OSError as e:

@@ -44,6 +44,10 @@
 #define GATEWAYD_RESULT_REFUSED 3      /* not written: out of range (on_range: refuse), NaN, not encodable */
 #define GATEWAYD_RESULT_DEVICE_ERROR 4 /* the device rejected the write or did not answer */
 
+/* flags (to_device) */
+#define GATEWAYD_FLAG_HOLDING_SAFE 1 /* the device holds the safe values (deadman fired, startup, after a loss),
+                                        not the command the data object holds */
+
 struct gatewayd_meta {
     /* owned by gatewayd */
     uint32_t magic;             /*  0: GATEWAYD_META_MAGIC */
@@ -59,7 +63,8 @@ struct gatewayd_meta {
     uint64_t heartbeat_mono_ns; /* 48: CLOCK_MONOTONIC of gatewayd's last write to this sidecar */
     uint64_t applied_seq;       /* 56: to_device: the writer_seq that `result` is about */
     uint8_t result;             /* 64: to_device: GATEWAYD_RESULT_* */
-    uint8_t reserved0[3];       /* 65 */
+    uint8_t flags;              /* 65: to_device: GATEWAYD_FLAG_* */
+    uint8_t reserved0[2];       /* 66 */
     /* owned by the ROS-side writer of a to_device segment */
     uint32_t writer_pid;        /* 68 */
     uint64_t writer_seq;        /* 72: +1 per command; the first advance arms gatewayd's deadman */
@@ -76,6 +81,7 @@ GATEWAYD_META_ASSERT(sizeof(struct gatewayd_meta) == GATEWAYD_META_SIZE, "gatewa
 GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, layout_hash) == 8, "gatewayd_meta: layout_hash");
 GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, seq) == 24, "gatewayd_meta: seq");
 GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, result) == 64, "gatewayd_meta: result");
+GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, flags) == 65, "gatewayd_meta: flags");
 GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, writer_pid) == GATEWAYD_META_WRITER_OFFSET,
                      "gatewayd_meta: writer_pid");
 GATEWAYD_META_ASSERT(offsetof(struct gatewayd_meta, writer_seq) == 72, "gatewayd_meta: writer_seq");

@@ -17,7 +17,8 @@ layout as `struct gatewayd_meta` in gatewayd_meta.h:
      48   8   heartbeat_mono_ns  daemon  CLOCK_MONOTONIC of the daemon's last write to this sidecar
      56   8   applied_seq        daemon  to_device: the writer_seq the last report is about
      64   1   result             daemon  to_device: model.Result of that command
-     65   3   (reserved, 0)
+     65   1   flags              daemon  to_device: FLAG_HOLDING_SAFE (the device holds the safe values)
+     66   2   (reserved, 0)
      68   4   writer_pid         writer  to_device: pid of the ROS-side writer
      72   8   writer_seq         writer  to_device: +1 per command written into the data object
      80   8   writer_wall_ns     writer  to_device: CLOCK_REALTIME when the command was written
@@ -43,9 +44,13 @@ _DIRECTIONS = {code: d for d, code in DIRECTION_CODES.items()}
 
 # The daemon's part, bytes 0..67, and the ROS writer's part, bytes 68..87 (see the table above). The daemon's
 # part is also split in its rarely changing head (0..23) and its tail (24..67), so a publish packs only the tail.
-DAEMON = struct.Struct("=IHBBQIIQQQQQB3x")
+DAEMON = struct.Struct("=IHBBQIIQQQQQBB2x")
 DAEMON_HEAD = struct.Struct("=IHBBQII")
-DAEMON_TAIL = struct.Struct("=QQQQQB3x")
+DAEMON_TAIL = struct.Struct("=QQQQQBB2x")
+# flags: the device holds the map's safe values (the deadman fired, or startup/a loss of contact wrote them and
+# no command has been delivered since), not the command the data object holds. Byte 65 was reserved (zero) in
+# version 1, so older readers are unaffected.
+FLAG_HOLDING_SAFE = 1
 WRITER_OFFSET = 68
 WRITER = struct.Struct("=IQQ")
 _RESERVED = SIZE - WRITER_OFFSET - WRITER.size
@@ -71,11 +76,17 @@ class Meta:
     heartbeat_mono_ns: int = 0
     applied_seq: int = 0
     result: Result = Result.NONE
+    flags: int = 0
     writer_pid: int = 0
     writer_seq: int = 0
     writer_wall_ns: int = 0
     magic: int = MAGIC
     version: int = VERSION
+
+    @property
+    def holding_safe(self) -> bool:
+        """to_device: the device holds the safe values, not the command in the data object."""
+        return bool(self.flags & FLAG_HOLDING_SAFE)
 
     @property
     def valid(self) -> bool:
@@ -99,6 +110,7 @@ def pack_daemon(meta: Meta) -> bytes:
         meta.heartbeat_mono_ns,
         meta.applied_seq,
         meta.result,
+        meta.flags,
     )
 
 
@@ -121,9 +133,8 @@ def unpack(data: bytes) -> Meta:
     """Decode a sidecar. Raises ValueError if it is shorter than SIZE; check `valid` before trusting it."""
     if len(data) < SIZE:
         raise ValueError(f"a sidecar has {SIZE} bytes, got {len(data)}")
-    magic, version, direction, quality, layout_hash, struct_size, pid, seq, mono, wall, beat, applied, result = (
-        DAEMON.unpack_from(data, 0)
-    )
+    (magic, version, direction, quality, layout_hash, struct_size, pid, seq, mono, wall, beat, applied, result,
+     flags) = DAEMON.unpack_from(data, 0)
     writer_pid, writer_seq, writer_wall = WRITER.unpack_from(data, WRITER_OFFSET)
     known = magic == MAGIC and version == VERSION
     return Meta(
@@ -138,6 +149,7 @@ def unpack(data: bytes) -> Meta:
         heartbeat_mono_ns=beat,
         applied_seq=applied,
         result=Result(result) if known and result in Result._value2member_map_ else Result.NONE,
+        flags=flags if known else 0,
         writer_pid=writer_pid,
         writer_seq=writer_seq,
         writer_wall_ns=writer_wall,

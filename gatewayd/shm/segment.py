@@ -88,6 +88,7 @@ class Segment:
         self._update_wall = 0
         self._applied_seq = 0
         self._result = Result.NONE
+        self._flags = 0
         # The ROS writer's part as last seen: restored into a re-created sidecar.
         self._writer = (0, 0, 0)
         # Content still to be written at the next locked access (after open or a re-creation).
@@ -284,6 +285,19 @@ class Segment:
 
         await self._locked(write)
 
+    async def hold(self, holding_safe: bool) -> None:
+        """to_device: say in the sidecar whether the device holds the safe values instead of the segment's
+        command (a fired deadman); written only when it changes."""
+        flags = sidecar.FLAG_HOLDING_SAFE if holding_safe else 0
+        if flags == self._flags:
+            return
+
+        def write() -> None:
+            self._flags = flags
+            self._write_daemon()
+
+        await self._locked(write)
+
     async def heartbeat(self) -> None:
         """Refresh the daemon heartbeat in the sidecar."""
         await self._locked(self._write_daemon)
@@ -327,6 +341,7 @@ class Segment:
             time.monotonic_ns() if beat is None else beat,
             self._applied_seq,
             self._result,
+            self._flags,
         )
         os.pwrite(self._handles().meta_fd if fd is None else fd, self._heads[self._quality] + tail, 0)
 
