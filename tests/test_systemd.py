@@ -4,9 +4,11 @@ speaks sd_notify (READY, WATCHDOG, STOPPING)."""
 from __future__ import annotations
 
 import asyncio
+import grp
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -249,3 +251,184 @@ def test_unit_network_command_prints_the_dropin(tmp_path: Path, capsys: pytest.C
     assert "IPAddressAllow=192.0.2.77/32" in out and "IPAddressAllow=203.0.113.0/24" in out
     assert "warning: zenoh listens on tcp/0.0.0.0:7448" in err
     assert main(["unit-network", str(tmp_path / "gatewayd.yaml"), "--allow", "not-a-net"]) == 64
+
+
+# --- The syscall filter against what the daemon really calls ---------------------------------------------------
+
+TRACE_MAP = """\
+gateway:
+  control_socket: {socket}
+  shm: {{group: {group}}}
+buses:
+  plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms}}
+  uart: {{kind: serial, device: "{bms}", baudrate: 9600, timeout: 300ms}}
+  can0: {{kind: canopen, interface: slcan, channel: {can}, bitrate: 1000000, timeout: 300ms}}
+devices:
+  conveyor:
+    bus: plc
+    poll: 50ms
+    segments:
+      belt_{sfx}:
+        direction: to_ros
+        fields:
+          speed: {{type: REAL, from: {{holding: 10, encoding: float32}}}}
+      belt_cmd_{sfx}:
+        direction: to_device
+        fields:
+          setpoint: {{type: REAL, to: {{holding: 40, encoding: float32}}, min: 0, max: 2.5, safe: 0}}
+  bms:
+    bus: uart
+    protocol: jbd
+    poll: 200ms
+    cells: 4
+    temperatures: 2
+    segment: bms_{sfx}
+    state_file: energy.json
+  wheels:
+    bus: can0
+    profile: diff_drive
+    prefix: wheel_{sfx}
+    drives: {{left: {{node: 2, eds: drives/servo.eds}}, right: {{node: 3, eds: drives/servo.eds, invert: true}}}}
+    wheel_radius: 0.1
+    track_width: 0.5
+    gear_ratio: 20
+    encoder_cpr: 4096
+    poll: 50ms
+zenoh:
+  connect: [tcp/127.0.0.1:{zport}]
+  fleet: {{robot: trace_{sfx}}}
+"""
+
+
+def _filter_groups() -> dict[str, list[str]]:
+    """`systemd-analyze syscall-filter`: every @group with its members (names and nested @groups)."""
+    out = subprocess.run(["systemd-analyze", "syscall-filter"], capture_output=True, text=True, timeout=60,
+                         check=True).stdout
+    groups: dict[str, list[str]] = {}
+    current: list[str] = []
+    for line in out.splitlines():
+        if line.startswith("@"):
+            current = groups.setdefault(line.split()[0], [])
+        elif line.strip() and not line.strip().startswith("#") and line.startswith(" "):
+            current.append(line.split()[0])
+    return groups
+
+
+def _members(groups: dict[str, list[str]], name: str) -> set[str]:
+    if not name.startswith("@"):
+        return {name}
+    return set().union(*(_members(groups, m) for m in groups[name]))
+
+
+def _unit_allows() -> set[str]:
+    """The system calls the unit's SystemCallFilter= lines let through (allow-lists, less `~` deny-lists)."""
+    groups = _filter_groups()
+    allowed: set[str] = set()
+    denied: set[str] = set()
+    for line in UNIT.read_text().splitlines():
+        if line.startswith("SystemCallFilter="):
+            value = line.split("=", 1)[1]
+            target = denied if value.startswith("~") else allowed
+            for name in value.lstrip("~").split():
+                target |= _members(groups, name)
+    assert allowed, "the unit has an allow-list"
+    return allowed - denied
+
+
+# Called, refused by the filter, and harmless: what each caller does when the call fails with EPERM.
+REFUSED_OK = {
+    "mbind": "OpenBLAS (numpy) asks for node-local memory for its buffers and ignores the result",
+}
+
+
+class TracedRig(Rig):
+    """The rig's daemon under `strace -f -c`, every call outside `allowed` failing with EPERM as the unit's
+    SystemCallErrorNumber=EPERM makes it; the tracer a detached grandchild (-D), so signals reach gatewayd."""
+
+    def __init__(self, tmp_path: Path, template: str, allowed: set[str], **subs: object) -> None:
+        super().__init__(tmp_path, template, **subs)
+        self.summary = tmp_path / "strace.txt"
+        self.inject = "inject=!" + ",".join(f"?{name}" for name in sorted(allowed)) + ":error=EPERM"
+
+    async def start(self) -> None:
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            ["strace", "-D", "-f", "-c", "-o", str(self.summary), "-e", self.inject, sys.executable, "-m",
+             "gatewayd.runtime.daemon", "--config", str(self.map_path), "--control-socket", self.socket,
+             "--log", "json"],
+            stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}, cwd=REPO)
+        await until(self._ready, 60.0, "gatewayd (traced) to answer on its control socket")
+
+    def syscalls(self) -> set[str]:
+        """The names in strace's summary table (written when the traced daemon has exited)."""
+        names = set()
+        for line in self.summary.read_text().splitlines():
+            words = line.split()
+            if len(words) >= 5 and words[0].replace(".", "").isdigit() and words[-1] != "total":
+                names.add(words[-1])
+        return names
+
+
+def _strace_works(tmp_path: Path) -> bool:
+    if shutil.which("strace") is None or shutil.which("systemd-analyze") is None:
+        return False
+    probe = subprocess.run(["strace", "-f", "-c", "-o", str(tmp_path / "probe"), "true"], capture_output=True,
+                           timeout=30, check=False)
+    return probe.returncode == 0
+
+
+@pytest.mark.timeout(180)
+async def test_syscall_filter_covers_what_the_daemon_calls(tmp_path: Path) -> None:
+    """The real daemon (Modbus TCP, a serial BMS on a pty, CANopen over slcan, zenoh; a command, a SIGHUP reload
+    and SIGTERM) works with every call outside the unit's SystemCallFilter= failing, and calls none of them but
+    the known harmless ones (REFUSED_OK)."""
+    if not _strace_works(tmp_path):
+        pytest.skip("needs strace able to trace (tools/deps.sh; root or ptrace permission) and systemd-analyze")
+    from gatewayd.ctl import write
+    from tests.test_canopen_daemon import EDS, start_sim
+    from tests.test_zenoh_publisher import Net, free_port
+    from tools.sim.bms import Battery, BmsSim
+
+    allowed = _unit_allows()
+    (tmp_path / "drives").mkdir()
+    shutil.copy(EDS, tmp_path / "drives" / "servo.eds")
+    net = Net(free_port())
+    net.start_router()
+    drives = start_sim(tmp_path / "slcan0")
+    rig: TracedRig | None = None
+    try:
+        async with SimServer() as plc, BmsSim("jbd", tmp_path / "ttyBMS", Battery(cells=4, temperatures=2)):
+            rig = TracedRig(tmp_path, TRACE_MAP, allowed, socket=tmp_path / "control.sock", plc=plc.port,
+                            bms=tmp_path / "ttyBMS", can=tmp_path / "slcan0", zport=net.port,
+                            group=grp.getgrgid(os.getgid()).gr_name)  # shm.group: why @chown stays
+            await rig.start()
+            segments = [s.name for _, s in rig.config.segments() if s.direction.value == "to_ros"]
+            await until(lambda: all(rig is not None and _quality(rig, name) == "GOOD" for name in segments), 60,
+                        "every device GOOD")
+            cmd = rig.name("belt_cmd")
+            assert await asyncio.to_thread(write.run, rig.config, cmd, ["setpoint=1.5"], 10.0) == 0
+            rig.signal(signal.SIGHUP)
+            await until(lambda: rig is not None and any(e.get("event") == "map reloaded" for e in rig.events()),
+                        30, "the reload")
+            assert await rig.stop(30.0) == 0
+            await until(lambda: rig is not None and "total" in rig.summary.read_text(), 30, "strace's summary")
+            called = rig.syscalls()
+    finally:
+        if rig is not None:
+            if rig.proc is not None and rig.proc.poll() is None:
+                rig.proc.kill()
+            rig.clean()
+        drives.terminate()
+        drives.wait(10)
+        net.stop_router()
+    assert len(called) > 30 and called & {"chown", "fchown"}, called  # a real trace; shm.group set with @chown
+    assert called - allowed <= set(REFUSED_OK), f"called but filtered out: {sorted(called - allowed - set(REFUSED_OK))}"
+
+
+def _quality(rig: Rig, segment: str) -> str | None:
+    for device in rig.config.devices:
+        segs = rig.dump(device.name)["segments"]
+        if segment in segs:
+            quality: str | None = segs[segment]["quality"]
+            return quality
+    return None
