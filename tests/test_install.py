@@ -30,8 +30,10 @@ def _wheel(out: Path) -> Path:
 
 
 def _prepared_venv(venv: Path) -> None:
-    """A venv (pip only) whose path also holds the test venv's site-packages (the dependencies), as a .pth line."""
-    subprocess.run([str(Path(sys.base_prefix) / "bin" / "python3"), "-m", "venv", str(venv)], check=True, timeout=60)
+    """An empty venv whose path also holds the test venv's site-packages (dependencies and pip), as a .pth line;
+    the script's `python -m venv` then finds pip there and `python -m pip` runs it."""
+    subprocess.run([str(Path(sys.base_prefix) / "bin" / "python3"), "-m", "venv", "--without-pip", str(venv)],
+                   check=True, timeout=60)
     (site,) = (venv / "lib").glob("python3*/site-packages")
     (site / "zz_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
 

@@ -35,7 +35,7 @@ fi
 
 "$PYTHON" -m venv "$PREFIX/venv"
 # shellcheck disable=SC2086 # PIP_ARGS is a list of arguments
-"$PREFIX/venv/bin/pip" install -q --upgrade ${PIP_ARGS:-} "${PACKAGE:-$src}"
+"$PREFIX/venv/bin/python" -m pip install -q --upgrade ${PIP_ARGS:-} "${PACKAGE:-$src}"
 
 install -d -m 0755 "$ETC"
 if [ ! -e "$ETC/gatewayd.yaml" ]; then
