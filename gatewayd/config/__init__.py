@@ -13,34 +13,35 @@ the device (`Problem.via`).
 
 from __future__ import annotations
 
+import logging
 import os
-from pathlib import Path
 
 from gatewayd.config.parse import parse_map
+from gatewayd.config.source import read_text
 from gatewayd.errors import ConfigError, Problem
 from gatewayd.model import Config
 
 __all__ = ["load", "loads", "validate"]
 
+_log = logging.getLogger(__name__)
+
 
 def validate(path: str | os.PathLike[str]) -> tuple[Config | None, list[Problem]]:
     """Parse a map file and return all its problems, warnings included; Config is None if any is an error.
 
-    For `gatewayctl validate` and for the daemon, which logs the warnings of a map it accepts.
+    For `gatewayctl validate` and for the daemon, which logs the warnings of a map it accepts. It never raises:
+    as a last line of defence, an unexpected exception while reading the map (a bug: every known bad input
+    has its own located problem) becomes one problem at the file, and is logged with its traceback.
     """
     file = os.fspath(path)
     try:
-        data = Path(file).read_bytes()
-    except OSError as exc:
-        return None, [Problem(file, 1, 1, "", f"cannot read the map: {exc.strerror or exc}")]
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        before = data[: exc.start]
-        line = before.count(b"\n") + 1
-        column = exc.start - (before.rfind(b"\n") + 1) + 1
-        return None, [Problem(file, line, column, "", "the map is not UTF-8 text")]
-    return parse_map(text, file)
+        text = read_text(file, "map")
+        if isinstance(text, Problem):
+            return None, [text]
+        return parse_map(text, file)
+    except Exception as exc:  # the one broad except here: the daemon's reload relies on validate() never raising
+        _log.error("internal error while reading the map %s", file, exc_info=True)
+        return None, [Problem(file, 1, 1, "", f"internal error while reading the map: {type(exc).__name__}: {exc}")]
 
 
 def load(path: str | os.PathLike[str]) -> Config:

@@ -54,8 +54,7 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     top = as_map(report, root, "")
     if top is None:
         return None, report.in_file_order()
-    extensions = [e.name for e in top.entries if e.name.startswith(EXTENSION_PREFIX)]
-    check_keys(report, top, "", (*TOP_KEYS, *extensions))
+    check_keys(report, top, "", TOP_KEYS, ignore_prefix=EXTENSION_PREFIX)
     gateway = _gateway(report, top)
     structs = StructTable(report, get_map(report, top, "types", ""))
     buses = parse_buses(report, top)

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from gatewayd.config.source import read_text
 from gatewayd.config.yamlmarks import Node, compose
 from gatewayd.errors import Problem
 
@@ -110,17 +111,9 @@ def _yaml_files(folder: Path) -> list[Path]:
 
 
 def _read(source: ProfileFile) -> LoadedProfile:
-    try:
-        data = source.path.read_bytes()
-    except OSError as exc:
-        problem = Problem(source.file, 1, 1, "", f"cannot read the profile: {exc.strerror or exc}")
-        return LoadedProfile(source, None, (problem,))
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        before = data[: exc.start]
-        line, column = before.count(b"\n") + 1, exc.start - (before.rfind(b"\n") + 1) + 1
-        return LoadedProfile(source, None, (Problem(source.file, line, column, "", "the profile is not UTF-8 text"),))
+    text = read_text(str(source.path), "profile")
+    if isinstance(text, Problem):
+        return LoadedProfile(source, None, (replace(text, file=source.file),))
     root, problems = compose(text, source.file)
     return LoadedProfile(source, root, tuple(_hinted(p, text) for p in problems))
 

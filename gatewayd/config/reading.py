@@ -104,11 +104,17 @@ def check_keys(
     path: str,
     allowed: Sequence[str],
     elsewhere: Mapping[str, str] | None = None,
+    ignore_prefix: str = "",
 ) -> None:
-    """Unknown keys are errors at the key (with a did-you-mean); `elsewhere` keys say why they are misplaced."""
+    """Unknown keys are errors at the key (with a did-you-mean); `elsewhere` keys say why they are misplaced.
+
+    `ignore_prefix` names keys that are allowed without being listed (the map's `x-` extension keys): a map
+    with many of them is then still checked in linear time, and they are never offered as a did-you-mean.
+    """
     misplaced = elsewhere or {}
+    known = frozenset(allowed)
     for entry in node.entries:
-        if entry.name in allowed:
+        if entry.name in known or (ignore_prefix and entry.name.startswith(ignore_prefix)):
             continue
         if entry.name in misplaced:
             report.error(entry.key, join(path, entry.name), misplaced[entry.name])
