@@ -6,29 +6,30 @@ import asyncio
 import json
 from typing import Any
 
-RETRY = 0.05  # seconds before asking again when the daemon is serving its maximum of clients
+RETRY = 0.05  # seconds before connecting again when the daemon's listen queue was full
 
 
-class ControlBusy(OSError):
-    """The daemon kept answering "busy" (it serves a bounded number of clients at once) until the timeout."""
+class ControlBusy(ConnectionResetError):
+    """The daemon's listen queue stayed full (it serves a bounded number of clients at once) until the timeout."""
 
 
 async def request(path: str, cmd: str, timeout: float = 2.0, **args: Any) -> dict[str, Any]:
     """Send one command, return the reply (raises OSError, ControlBusy or TimeoutError).
 
-    A "busy" answer (the daemon serves its maximum of clients) is retried until `timeout`; any other reply,
-    an error included, is returned as it came.
+    The daemon serves a bounded number of clients at once and lets a bounded queue wait; beyond it the kernel
+    resets the connection before the request gets through. That is retried every RETRY s until `timeout`.
+    Any reply, an error included, is returned as it came.
     """
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
     line = json.dumps({"cmd": cmd, **args}).encode() + b"\n"
     while True:
-        async with asyncio.timeout_at(deadline):
-            reply = await _once(path, line)
-        if not reply.get("busy"):
-            return reply
-        if loop.time() + RETRY >= deadline:
-            raise ControlBusy(f"{path}: {reply.get('error', 'busy')}")
+        try:
+            async with asyncio.timeout_at(deadline):
+                return await _once(path, line)
+        except (ConnectionResetError, BrokenPipeError) as exc:
+            if loop.time() + RETRY >= deadline:
+                raise ControlBusy(f"{path}: the daemon's queue of clients stayed full ({exc})") from exc
         await asyncio.sleep(RETRY)
 
 

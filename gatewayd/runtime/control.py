@@ -1,18 +1,25 @@
 """The control socket: JSON lines over a Unix socket, one request and one reply per line, with bounded cost.
 
 Anyone in the socket's group can connect, so nothing a client does may cost the daemon more than a bounded
-amount of file descriptors, memory, CPU or log:
+amount of file descriptors, loop time, memory or log:
 
-- at most `max_clients` connections are served at once; one more is accepted, answered with one JSON error
-  line (`"busy": true`) and closed in the same loop iteration, so it holds its descriptor for microseconds and
-  the client learns why (a connection left in the listen queue would hang the client instead, and a flood of
-  them would still hold the queue). The descriptors the socket can hold are thus `max_clients` plus at most
-  `BACKLOG` accepted in one burst before they are turned away;
+- at most `max_clients` connections are served at once. When they are all taken, the daemon accepts one more
+  (it waits for a slot, and shows that someone is waiting) and stops accepting: further connections wait in
+  the kernel's listen queue (`BACKLOG`), holding no descriptor of the daemon, and beyond it the kernel turns
+  them away (the client sees a reset and may retry, as `control_client.request` does) at no cost to the
+  loop. So the socket holds at most `max_clients` + 2 descriptors. Accepting everything and answering the
+  surplus "busy" was tried first: 200 clients retrying cost ~4,000 accepts a second and cut a 50 ms device's
+  polling by 40 %;
 - a connection that has not sent a complete request for `idle_timeout` seconds, or does not read its reply
-  within it, is closed;
+  within it, is closed; while a connection waits for a slot, idle ones get `pressed_idle` seconds instead, so
+  idle clients cannot keep active ones out for long;
+- at most `ACCEPT_BURST` connections are accepted per loop iteration and at most `ACCEPT_RATE` a second (a
+  token bucket), so clients asking as fast as they can take a bounded share of the loop from the device
+  tasks (the rest wait in the listen queue);
 - a request line is at most `line_limit` bytes (the StreamReader limit) and nests at most `max_depth` deep;
   a longer or deeper one gets `{"ok": false, "error": ...}` and, for the over-long line, the connection closes;
-- each kind of refusal is one structured log event at most every `log_interval` seconds (RateLimitedLog).
+- an accept that fails (EMFILE, ENFILE, ENOBUFS) pauses accepting for `ACCEPT_RETRY` seconds;
+- each kind of refusal or failure is one structured log event at most every `log_interval` seconds.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import contextlib
 import grp
 import json
 import os
+import socket
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -40,10 +48,15 @@ Handler = Callable[[dict[str, Any]], Reply]
 
 MAX_CLIENTS = 16
 IDLE_TIMEOUT = 10.0  # seconds without a complete request (or without reading a reply)
+PRESSED_IDLE = 1.0  # the same while another connection waits for a slot
 LINE_LIMIT = 4096  # bytes of one request line; requests are a command and a few arguments
 MAX_DEPTH = 16  # nesting of a request's JSON; json.loads itself fails only near 1,000 (RecursionError)
-BACKLOG = 64  # listen queue, and how many connections asyncio accepts in one go
-LOG_INTERVAL = 10.0  # seconds between two log events of one kind of refusal
+BACKLOG = 64  # the kernel's listen queue: connections waiting there hold no descriptor of ours
+ACCEPT_BURST = 4  # connections accepted per loop iteration
+ACCEPT_RATE = 500.0  # connections accepted per second at most, averaged (a token bucket) ...
+ACCEPT_TOKENS = 50.0  # ... over bursts of this many
+ACCEPT_RETRY = 1.0  # seconds without accepting after accept() failed (out of descriptors or memory)
+LOG_INTERVAL = 10.0  # seconds between two log events of one kind
 
 
 @dataclass(slots=True)
@@ -53,11 +66,12 @@ class ControlStats:
     clients: int = 0  # being served now
     max_clients: int = MAX_CLIENTS
     served: int = 0  # connections served since start
-    refused: int = 0  # turned away because max_clients were being served
-    timed_out: int = 0  # closed after idle_timeout without a request or without reading the reply
-    too_long: int = 0  # request lines over line_limit
-    bad_requests: int = 0  # not JSON, not an object, too deep
+    waited: int = 0  # connections that found every slot taken and waited for one
+    refused: int = 0  # requests refused: too long, not JSON, not an object, too deep
+    too_long: int = 0  # of which request lines over line_limit (the connection is closed)
+    timed_out: int = 0  # closed while idle (no request, or the reply not read)
     errors: int = 0  # handler failures (a bug: answered as an error, logged)
+    accept_errors: int = 0  # accept() failures (descriptor or memory exhaustion)
 
 
 def _error_line(error: str, **extra: Any) -> bytes:
@@ -95,20 +109,28 @@ class ControlServer:
     """Serves `{"cmd": ...}` requests; the handler runs on the loop and must not block."""
 
     def __init__(self, path: str, handler: Handler, *, mode: int = 0o660, group: str | None = None,
-                 max_clients: int = MAX_CLIENTS, idle_timeout: float = IDLE_TIMEOUT, line_limit: int = LINE_LIMIT,
-                 max_depth: int = MAX_DEPTH, log_interval: float = LOG_INTERVAL) -> None:
+                 max_clients: int = MAX_CLIENTS, idle_timeout: float = IDLE_TIMEOUT,
+                 pressed_idle: float = PRESSED_IDLE, line_limit: int = LINE_LIMIT, max_depth: int = MAX_DEPTH,
+                 log_interval: float = LOG_INTERVAL) -> None:
         self.path = path
         self._handler = handler
         self._mode = mode
         self._group = group
         self._idle_timeout = idle_timeout
+        self._pressed_idle = pressed_idle
         self._line_limit = line_limit
         self._max_depth = max_depth
-        self._server: asyncio.AbstractServer | None = None
-        self._clients: dict[asyncio.StreamWriter, asyncio.Task[Any] | None] = {}
-        self.stats = ControlStats(max_clients=max_clients)
+        self.stats = ControlStats(max_clients=max(1, max_clients))
         self._log = RateLimitedLog(log, log_interval)
-        self._busy = _error_line(f"busy: {max_clients} clients connected; retry", busy=True)
+        self._sock: socket.socket | None = None
+        self._accepting = False
+        self._tokens = ACCEPT_TOKENS
+        self._refilled = 0.0  # loop time the bucket was last refilled
+        self._held_until = 0.0  # loop time before which nothing is accepted (throttled, or accept failed)
+        self._timer: asyncio.TimerHandle | None = None
+        self._waiting: socket.socket | None = None  # accepted while every slot was taken
+        self._tasks: dict[asyncio.Task[None], asyncio.StreamWriter | None] = {}
+        self._idle: dict[asyncio.Task[None], tuple[asyncio.Timeout, float]] = {}  # clients awaiting a request
 
     async def start(self) -> None:
         """Bind the socket (replacing a stale one) and apply mode and group; raises OSError if it cannot."""
@@ -116,49 +138,152 @@ class ControlServer:
         path.parent.mkdir(parents=True, exist_ok=True)
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
-        self._server = await asyncio.start_unix_server(self._serve, path=self.path, limit=self._line_limit,
-                                                       backlog=BACKLOG)
-        os.chmod(self.path, self._mode & 0o666)
-        if self._group is not None:
-            os.chown(self.path, -1, grp.getgrnam(self._group).gr_gid)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
+        try:
+            sock.bind(self.path)
+            os.chmod(self.path, self._mode & 0o666)
+            if self._group is not None:
+                os.chown(self.path, -1, grp.getgrnam(self._group).gr_gid)
+            sock.listen(BACKLOG)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        self._resume()
 
     def status(self) -> dict[str, Any]:
         """The counters, for the daemon's status."""
         return asdict(self.stats)
 
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        stats = self.stats
-        if stats.clients >= stats.max_clients:
-            stats.refused += 1
-            self._log.warning("control client refused: too many clients", key="busy", clients=stats.clients,
-                              refused=stats.refused)
-            writer.write(self._busy)  # a fresh socket's buffer takes it at once: close() does not wait
-            writer.close()
+    def _resume(self) -> None:
+        if self._sock is None or self._accepting or self._waiting is not None:
             return
-        stats.clients += 1
-        stats.served += 1
-        self._clients[writer] = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        delay = self._held_until - loop.time()
+        if delay > 0:
+            if self._timer is None:
+                self._timer = loop.call_later(delay, self._held_over)
+            return
+        loop.add_reader(self._sock.fileno(), self._accept_ready)
+        self._accepting = True
+
+    def _held_over(self) -> None:
+        self._timer = None
+        self._resume()
+
+    def _hold(self, seconds: float) -> None:
+        """Accept nothing for `seconds` (the listen queue holds what comes meanwhile)."""
+        self._held_until = max(self._held_until, asyncio.get_running_loop().time() + seconds)
+        self._pause()
+        self._resume()
+
+    def _token(self) -> bool:
+        now = asyncio.get_running_loop().time()
+        self._tokens = min(ACCEPT_TOKENS, self._tokens + (now - self._refilled) * ACCEPT_RATE)
+        self._refilled = now
+        if self._tokens < 1.0:
+            self._hold((1.0 - self._tokens) / ACCEPT_RATE)
+            return False
+        self._tokens -= 1.0
+        return True
+
+    def _pause(self) -> None:
+        if self._sock is not None and self._accepting:
+            asyncio.get_running_loop().remove_reader(self._sock.fileno())
+            self._accepting = False
+
+    def _accept_ready(self) -> None:
+        assert self._sock is not None
+        for _ in range(ACCEPT_BURST):
+            if not self._token():
+                return
+            try:
+                conn, _ = self._sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # EMFILE, ENFILE, ENOBUFS, ENOMEM: retry later instead of spinning
+                self.stats.accept_errors += 1
+                self._log.error("control socket cannot accept; pausing", key=("accept", exc.errno),
+                                error=str(exc), retry_s=ACCEPT_RETRY, accept_errors=self.stats.accept_errors)
+                self._hold(ACCEPT_RETRY)
+                return
+            conn.setblocking(False)
+            if self.stats.clients < self.stats.max_clients:
+                self._spawn(conn)
+                continue
+            self.stats.waited += 1
+            self._waiting = conn
+            self._pause()
+            self._press()
+            return
+
+    def _spawn(self, conn: socket.socket) -> None:
+        self.stats.clients += 1
+        self.stats.served += 1
+        task = asyncio.get_running_loop().create_task(self._client(conn), name="control client")
+        self._tasks[task] = None
+        task.add_done_callback(self._done)
+
+    def _done(self, task: asyncio.Task[None]) -> None:
+        self.stats.clients -= 1
+        self._tasks.pop(task, None)
+        self._idle.pop(task, None)
+        if not task.cancelled() and (exc := task.exception()) is not None:
+            self.stats.errors += 1
+            self._log.error("control client failed", key=("client", type(exc).__name__), error=repr(exc)[:500])
+        if self._waiting is not None and self._sock is not None:
+            conn, self._waiting = self._waiting, None
+            self._spawn(conn)
+        self._resume()
+
+    def _press(self) -> None:
+        """Someone waits for a slot: clients idle for pressed_idle already are closed now, the others sooner."""
+        for timeout, since in self._idle.values():
+            when = timeout.when()
+            due = since + self._pressed_idle
+            if when is None or due < when:
+                timeout.reschedule(due)
+
+    async def _client(self, conn: socket.socket) -> None:
         try:
-            await self._converse(reader, writer)
+            reader, writer = await asyncio.open_unix_connection(sock=conn, limit=self._line_limit)
+        except OSError:
+            conn.close()
+            return
+        task = asyncio.current_task()
+        assert task is not None
+        self._tasks[task] = writer
+        try:
+            await self._converse(task, reader, writer)
         except (ConnectionError, TimeoutError):
             pass  # the client went away, or stopped reading its replies (counted where it timed out)
         finally:
-            stats.clients -= 1
-            self._clients.pop(writer, None)
             writer.close()
 
-    async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _next_line(self, task: asyncio.Task[None], reader: asyncio.StreamReader) -> bytes:
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        idle = self._pressed_idle if self._waiting is not None else self._idle_timeout
+        try:
+            async with asyncio.timeout(idle) as timeout:
+                self._idle[task] = (timeout, now)
+                return await reader.readline()
+        finally:
+            self._idle.pop(task, None)
+
+    async def _converse(self, task: asyncio.Task[None], reader: asyncio.StreamReader,
+                        writer: asyncio.StreamWriter) -> None:
         while True:
             try:
-                async with asyncio.timeout(self._idle_timeout):
-                    line = await reader.readline()
+                line = await self._next_line(task, reader)
             except TimeoutError:
                 self.stats.timed_out += 1
-                self._log.info("control client timed out", key="idle", after_s=self._idle_timeout,
-                               timed_out=self.stats.timed_out)
-                writer.write(_error_line(f"idle for {self._idle_timeout} s; closing"))
+                self._log.info("control client timed out", key="idle", timed_out=self.stats.timed_out,
+                               waiting=self._waiting is not None)
+                writer.write(_error_line("idle; closing"))
                 return
             except ValueError:  # StreamReader: the line is over its limit (it discarded what it read)
+                self.stats.refused += 1
                 self.stats.too_long += 1
                 self._log.warning("control request refused: line too long", key="too long",
                                   limit=self._line_limit, too_long=self.stats.too_long)
@@ -172,17 +297,17 @@ class ControlServer:
                     await writer.drain()
             except TimeoutError:
                 self.stats.timed_out += 1
-                self._log.info("control client timed out", key="unread", after_s=self._idle_timeout,
-                               timed_out=self.stats.timed_out, reading=False)
+                self._log.info("control client timed out", key="unread", timed_out=self.stats.timed_out,
+                               reading=False)
                 raise
 
     def _reply(self, line: bytes) -> bytes:
         try:
             request = parse_request(line, self._max_depth)
         except ValueError as exc:
-            self.stats.bad_requests += 1
+            self.stats.refused += 1
             self._log.warning("control request refused: bad request", key="bad", error=str(exc),
-                              bad_requests=self.stats.bad_requests)
+                              refused=self.stats.refused)
             return _error_line(f"bad request: {exc}")
         try:
             reply = self._handler(request)
@@ -196,16 +321,25 @@ class ControlServer:
         return (reply if isinstance(reply, bytes) else json.dumps(reply).encode()) + b"\n"
 
     async def close(self) -> None:
-        """Stop serving and remove the socket file (at exit; the next start binds anew)."""
-        if self._server is not None:
-            self._server.close()
-            clients = dict(self._clients)
-            for writer in clients:  # idle clients: their readline() ends at once, their tasks return
-                writer.close()
-            tasks = [t for t in clients.values() if t is not None]
-            if tasks:
-                await asyncio.wait(tasks, timeout=1.0)
-            await self._server.wait_closed()
-            self._server = None
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self.path)
+        """Stop serving, close every client, remove the socket file (at exit; the next start binds anew)."""
+        if self._sock is None:
+            return
+        self._pause()
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._sock.close()
+        self._sock = None
+        if self._waiting is not None:
+            self._waiting.close()
+            self._waiting = None
+        tasks = list(self._tasks.items())
+        for task, writer in tasks:
+            if writer is not None:
+                writer.close()  # an idle client's readline() ends at once and its task returns
+            else:
+                task.cancel()
+        if tasks:
+            await asyncio.wait([t for t, _ in tasks], timeout=1.0)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)

@@ -20,7 +20,7 @@ from gatewayd.defaults import DEFAULT_CONFIG, EX_CONFIG, config_path
 from gatewayd.errors import Problem
 from gatewayd.model import Config
 from gatewayd.ratelog import RateLimitedLog
-from gatewayd.runtime.control import BACKLOG, MAX_CLIENTS, ControlServer
+from gatewayd.runtime.control import MAX_CLIENTS, ControlServer
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
 
@@ -224,12 +224,13 @@ def _open_fds() -> int:
 def control_clients() -> int:
     """How many control clients fit beside a reserve of descriptors for segments and reconnects.
 
-    The control socket can hold max_clients plus a burst of BACKLOG accepted-then-refused connections; what is
-    left above the descriptors open now and FD_RESERVE bounds max_clients (MAX_CLIENTS at most, 1 at least),
-    so no client can bring the daemon to EMFILE, where a segment that must be re-created cannot be.
+    The control socket holds at most max_clients + 2 descriptors (its listening socket and one connection
+    waiting for a slot); what is left above the descriptors open now and FD_RESERVE bounds max_clients
+    (MAX_CLIENTS at most, 1 at least), so no client can bring the daemon to EMFILE, where a segment that must
+    be re-created cannot be.
     """
     soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
-    free = soft - _open_fds() - FD_RESERVE - BACKLOG
+    free = soft - _open_fds() - FD_RESERVE - 2
     clients = max(1, min(MAX_CLIENTS, free))
     if clients < MAX_CLIENTS:
         log.warning("few descriptors: the control socket serves fewer clients at once", limit=soft,
