@@ -481,8 +481,13 @@ def test_peer_first_creates_0700_then_daemon_opens(peers: dict[str, Path], name:
     assert owner == "nobody" and stat.S_IMODE(files(name)[0].stat().st_mode) == 0o700
     refused = daemon_as("daemon", name)
     assert refused.returncode == 3 and "owned by nobody with mode 0700" in refused.stdout
-    seg = Segment(seg_spec_layout, Direction.TO_ROS, FAST)
-    seg.open()  # root may open anything: it fchmods to the map's mode; the peer's user keeps ownership
+    # Root could open anything, but a semaphore whose owner shares no group with the segments is refused: its
+    # owner could truncate it under glibc's mapping and kill the daemon with SIGBUS.
+    with pytest.raises(SegmentError, match="could truncate it"):
+        Segment(seg_spec_layout, Direction.TO_ROS, FAST).open()
+    nogroup = grp.getgrgid(pwd.getpwnam("nobody").pw_gid).gr_name
+    seg = Segment(seg_spec_layout, Direction.TO_ROS, dataclasses.replace(FAST, group=nogroup))
+    seg.open()  # the peer's group is the segments' group: root fchmods to the map's mode; the owner stays
     assert stat.S_IMODE(files(name)[0].stat().st_mode) == 0o660
     assert stat.S_IMODE(files(name)[2].stat().st_mode) == 0o660
     data = seg_spec_layout.pack(VALUES)

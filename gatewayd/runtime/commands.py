@@ -65,6 +65,7 @@ class CommandTracker:
         # Level values the device acknowledged, with the result they got: what the device has from us now.
         self._delivered: dict[str, tuple[Value, Result]] = {}
         self._holding_safe = False  # the device holds the safe values, not what the segment says
+        self._lost = False  # the segment could not be read: nothing commanded through it may stand
         self._seq: int | None = None
         self._started = False
         self._armed = False
@@ -114,6 +115,7 @@ class CommandTracker:
         Called every poll, also while the device is unreachable, so that the deadman keeps time and the
         latest level command is the one replayed; the caller drops what it cannot write.
         """
+        self._lost = False
         content = self._content(values)
         if not self._started or (self._recreated and _all_zero(content)):
             # Startup, or a peer's freshly re-created (zeroed) segment: a baseline, not a command.
@@ -135,6 +137,17 @@ class CommandTracker:
             self._seen.update(content)
             return Decision({}, seq, advanced)
         return Decision(self._changes(content, advanced), seq, advanced)
+
+    def segment_lost(self) -> bool:
+        """The segment cannot be read (lost, squatted, never opened): True the first time, when the caller must
+        write the safe values at once, as if the deadman fired, since no writer can reach or refresh the
+        command. Nothing of it is replayed; once the segment is back, its content is a new baseline."""
+        if self._lost:
+            return False
+        self._lost = True
+        self._started = False
+        self._desired.clear()
+        return True
 
     def expire(self, now: float) -> bool:
         """Fire the deadman if it is due at `now`; True only on the look that fires it."""

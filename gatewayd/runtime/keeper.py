@@ -6,7 +6,7 @@ reported and retried every REOPEN_AFTER seconds; the rest carry on), checks them
 truncation (a re-created command segment gets a new baseline; a fresh one is seeded with the safe values),
 contains segment errors (`guard`), marks to_ros segments STALE when a sample outlives `stale_after` (a watcher
 that sleeps until the earliest moment one could), heartbeats what a cycle left untouched, and closes them.
-`run_grid` is the fixed-period loop both tasks cycle on.
+`Grid` is the fixed-period loop both tasks cycle on.
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ from gatewayd.model import Device, Direction, Quality, ShmSettings
 from gatewayd.runtime.slots import DeviceStats, Slot
 from gatewayd.shm.segment import Segment as ShmSegment
 
-REOPEN_AFTER = 5.0  # seconds between attempts to open a segment that failed
+# Seconds between attempts to open a segment that failed (a name squatted in /dev/shm, a mode that locks us out):
+# the segment-check interval, so the segment is back within a second of the obstacle going.
+REOPEN_AFTER = 1.0
 
 Observer = Callable[[ShmSegment], None]
 
@@ -55,7 +57,7 @@ class SegmentKeeper:
 
     def open(self, slot: Slot) -> None:
         """Open one segment; a failure is recorded on the slot (and logged once), not raised."""
-        handle = ShmSegment(slot.layout, slot.segment.direction, self._settings)
+        handle = ShmSegment(slot.layout, slot.segment.direction, self._settings, slot.counters)
         handle.observer = self.observer
         try:
             handle.open()
@@ -63,14 +65,17 @@ class SegmentKeeper:
             if slot.error != str(exc):
                 self._log.error("segment failed", segment=slot.segment.name, error=str(exc))
             slot.error, slot.failed_at = str(exc), time.monotonic()
+            slot.failures += 1
             return
         if slot.error is not None:
             self._log.info("segment recovered", segment=slot.segment.name)
-        slot.shm, slot.error = handle, None
+        # A new handle's sidecar says NOT_YET: the next publish or touch writes the real quality.
+        slot.shm, slot.error, slot.quality = handle, None, Quality.NOT_YET
 
     def lose(self, slot: Slot, exc: SegmentError) -> None:
         """A segment stopped working mid-run: close it, report it, retry it later; the device carries on."""
         self._log.error("segment lost", segment=slot.segment.name, error=str(exc))
+        slot.failures += 1
         if slot.shm is not None:
             slot.shm.close()
         slot.shm, slot.error, slot.failed_at = None, str(exc), time.monotonic()

@@ -64,11 +64,16 @@ class Outputs:
         """Look at every command segment; write what the rules ask for when `online`, else only keep time."""
         now = time.monotonic()
         for slot in self._slots:
-            if slot.tracker is None or slot.shm is None:
+            if slot.tracker is None:
                 continue
-            snap = await self._guard(slot, slot.shm.read())
+            snap = await self._guard(slot, slot.shm.read()) if slot.shm is not None else None
             if snap is None:
+                if online and slot.tracker.segment_lost():
+                    self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
+                                    error=slot.error)
+                    await self.write(slot, slot.tracker.safe_values(), command=False, safe=True)
                 continue
+            assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
             if decision.fired:
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)

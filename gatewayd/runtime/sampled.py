@@ -364,11 +364,16 @@ class SampleDeviceTask:
     async def _commands(self, *, online: bool) -> None:
         now = time.monotonic()
         for slot in self._slots:
-            if slot.tracker is None or slot.shm is None:
+            if slot.tracker is None:
                 continue
-            snap = await self._guard(slot, slot.shm.read())
+            snap = await self._guard(slot, slot.shm.read()) if slot.shm is not None else None
             if snap is None:
+                if online and slot.tracker.segment_lost():
+                    self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
+                                    error=slot.error)
+                    await self._exchange(self._deadman(slot, slot.tracker.safe_values(), "unavailable"))
                 continue
+            assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
             if decision.fired:
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
@@ -396,11 +401,11 @@ class SampleDeviceTask:
     async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
         slot.result = await self._write(slot, values, atomic=True)
 
-    async def _deadman(self, slot: Slot, safe: Mapping[str, Value]) -> None:
+    async def _deadman(self, slot: Slot, safe: Mapping[str, Value], why: str = "fired") -> None:
         assert slot.tracker is not None and self._driver is not None
         if safe:
             await self._write(slot, safe, command=False, safe=True)
-        await self._driver.halt(f"deadman of {slot.segment.name} fired")
+        await self._driver.halt(f"{slot.segment.name}: " + ("deadman fired" if why == "fired" else why))
 
     async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
                      safe: bool = False) -> Result:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from gatewayd.codecs.modbus import RegisterImage, decoder
@@ -11,6 +11,7 @@ from gatewayd.model import Device, Direction, Quality, Result, Segment, Value
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
+from gatewayd.shm.segment import SegmentStats
 
 
 @dataclass(slots=True)
@@ -39,12 +40,14 @@ class Slot:
     shm: ShmSegment | None = None
     error: str | None = None
     failed_at: float = 0.0
+    failures: int = 0  # times the segment could not be opened or was lost
     quality: Quality = Quality.NOT_YET
     last_good: float = 0.0
     tracker: CommandTracker | None = None
     result: Result = Result.NONE
     written: bool = False  # the sidecar was written (with a fresh heartbeat) during the current cycle
     decoders: tuple[tuple[str, Callable[[RegisterImage], Value]], ...] = ()
+    counters: SegmentStats = field(default_factory=SegmentStats)  # kept across reopens of the segment
 
     @classmethod
     def of(cls, segment: Segment) -> Slot:
@@ -61,10 +64,9 @@ def _segment_status(slot: Slot) -> dict[str, Any]:
         "quality": slot.quality.name,
         "error": slot.error,
     }
-    if slot.shm is not None:
-        st = slot.shm.stats
-        entry.update(lock_recoveries=st.lock_recoveries, overposts_fixed=st.overposts_fixed,
-                     recreations=st.recreations)
+    st = slot.counters
+    entry.update(lock_recoveries=st.lock_recoveries, overposts_fixed=st.overposts_fixed,
+                 recreations=st.recreations, modes_restored=st.modes_restored, failures=slot.failures)
     if slot.tracker is not None:
         entry.update(deadman=slot.tracker.deadman.value, writer_seq=slot.tracker.seq, last_result=slot.result.name)
     return entry

@@ -10,6 +10,7 @@ from __future__ import annotations
 import grp
 import os
 import pwd
+import stat
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -40,16 +41,87 @@ class Access:
 
 
 def open_sem(segment: str, access: Access, log: Warn) -> tuple[posix_ipc.Semaphore, bool]:
-    """The segment's semaphore (created with value 1 if missing) with our mode/group; (semaphore, created)."""
+    """The segment's semaphore (created with value 1 if missing) with our mode/group; (semaphore, created).
+
+    glibc maps a semaphore's file and trusts it: an empty file kills the process with SIGBUS at the first
+    sem_* call, and so would one its owner truncates later. Since any local user can create names in
+    /dev/shm, an existing semaphore file is used only if it is a regular, non-empty file whose owner is one of
+    us (`_trusted`)."""
     path = sem_path(segment)
+    vet_semaphore(segment, str(path), access)
     try:
         sem, created = open_semaphore(segment, access.mode)
     except posix_ipc.PermissionsError as e:
         raise PermissionProblem(permission_message(segment, str(path))) from e
-    except posix_ipc.Error as e:
-        raise SegmentError(f"segment {segment}: cannot open semaphore {path}: {e}") from e
+    except (posix_ipc.Error, OSError, ValueError) as e:
+        raise SegmentError(f"segment {segment}: cannot open semaphore {path}: {_what(str(path), e)}") from e
+    if not created:
+        try:
+            vet_semaphore(segment, str(path), access)  # replaced between the look and the open
+        except SegmentError:
+            sem.close()
+            raise
     apply_access(access, str(path), None, log)
     return sem, created
+
+
+def vet_semaphore(segment: str, path: str, access: Access) -> None:
+    """SegmentError unless what is at `path` (if anything) is safe for glibc to map as a semaphore."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise SegmentError(f"segment {segment}: cannot look at {path}: {e}") from e
+    if not stat.S_ISREG(st.st_mode):
+        raise SegmentError(f"segment {segment}: {path} is {_kind(st.st_mode)}, not a semaphore: someone created it "
+                           f"there (owner {owner(st.st_uid)}); remove it, then gatewayd opens the segment by itself")
+    if st.st_size == 0:
+        raise SegmentError(f"segment {segment}: {path} is an empty file (owner {owner(st.st_uid)}), not a "
+                           "semaphore; remove it (gatewayctl clean)")
+    if not os.access(path, os.R_OK | os.W_OK):
+        raise PermissionProblem(permission_message(segment, path))
+    if not _trusted(st, access):
+        raise SegmentError(f"segment {segment}: {path} belongs to {owner(st.st_uid)}, who is neither this user nor "
+                           "root nor a member of the segments' group; refused, since its owner could truncate it "
+                           "and crash gatewayd. Remove it (gatewayctl clean), or set gateway.shm.group to a group "
+                           "both sides share")
+
+
+def _trusted(st: os.stat_result, access: Access) -> bool:
+    """Whether the owner of a semaphore file is one of us: this user, root, or a member of the segments' group
+    (gateway.shm.group, else our own group); a file carrying that group counts too, since only members (or
+    root) can give a file a group."""
+    if st.st_uid in (os.geteuid(), 0):
+        return True
+    gid = access.gid if access.gid is not None else os.getegid()
+    if st.st_gid == gid:
+        return True
+    try:
+        user = pwd.getpwuid(st.st_uid)
+        return user.pw_gid == gid or user.pw_name in grp.getgrgid(gid).gr_mem
+    except KeyError:
+        return False
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _what(path: str, error: BaseException) -> str:
+    """The error, with what is at `path` when that explains it (a directory, a FIFO, ...)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return str(error)
+    if stat.S_ISREG(st.st_mode):
+        return str(error)
+    return f"{error}: it is {_kind(st.st_mode)} (owner {owner(st.st_uid)}), not a shared memory object; remove it"
 
 
 def open_shm(segment: str, name: str, size: int, access: Access, log: Warn) -> tuple[posix_ipc.SharedMemory, bool]:
@@ -59,14 +131,21 @@ def open_shm(segment: str, name: str, size: int, access: Access, log: Warn) -> t
         shm, created = _open_or_create(name, access.mode)
     except posix_ipc.PermissionsError as e:
         raise PermissionProblem(permission_message(segment, str(path))) from e
-    except posix_ipc.Error as e:
-        raise SegmentError(f"segment {segment}: cannot open {path}: {e}") from e
+    except (posix_ipc.Error, OSError, ValueError) as e:  # posix_ipc says ValueError for EINVAL (a directory)
+        raise SegmentError(f"segment {segment}: cannot open {path}: {_what(str(path), e)}") from e
     try:
-        have = os.fstat(shm.fd).st_size
+        st = os.fstat(shm.fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise SegmentError(f"segment {segment}: {path} is {_kind(st.st_mode)} (owner {owner(st.st_uid)}), not a "
+                               "shared memory object; remove it")
+        have = st.st_size
         if have != size:
             if have and not created:
                 log.warning("segment_size_mismatch", path=str(path), size=have, expected=size)
             os.ftruncate(shm.fd, size)
+    except SegmentError:
+        shm.close_fd()
+        raise
     except OSError as e:
         shm.close_fd()
         raise SegmentError(f"segment {segment}: cannot size {path} to {size} bytes: {e}") from e
@@ -96,6 +175,14 @@ def apply_access(access: Access, path: str, fd: int | None, log: Warn) -> None:
             wanted=f"{access.mode:04o}",
             error=str(e),
         )
+
+
+def stat_of(path: str) -> os.stat_result | None:
+    """What is at `path` now, None if nothing is."""
+    try:
+        return os.stat(path)
+    except FileNotFoundError:
+        return None
 
 
 def inode(path: object) -> int | None:

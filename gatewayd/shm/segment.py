@@ -46,6 +46,7 @@ class SegmentStats:
     overposts_fixed: int = 0
     recreations: int = 0
     lock_waits: int = 0
+    modes_restored: int = 0
 
 
 @dataclass(slots=True)
@@ -66,11 +67,12 @@ class _Handles:
 class Segment:
     """The daemon's handle on one segment. Never unlinks; re-creates what a peer unlinked or truncated."""
 
-    def __init__(self, layout: Layout, direction: Direction, settings: ShmSettings) -> None:
+    def __init__(self, layout: Layout, direction: Direction, settings: ShmSettings,
+                 stats: SegmentStats | None = None) -> None:
         self._layout = layout
         self._direction = direction
         self._settings = settings
-        self._stats = SegmentStats()
+        self._stats = stats if stats is not None else SegmentStats()  # the caller's, to outlive a reopen
         self._log = structlog.get_logger().bind(segment=layout.name)
         self._h: _Handles | None = None
         self._access_cache: objects.Access | None = None
@@ -400,11 +402,15 @@ class Segment:
             return False
         # Fast path, every poll: our objects still have a name (nlink) and their size; the semaphore's name
         # still points at ours. One stat and two fstats, no path building.
-        sem_ino = objects.inode(self._sem_file)
+        sem_st = objects.stat_of(self._sem_file)
+        sem_ino = sem_st.st_ino if sem_st is not None else None
         d, m = os.fstat(h.data_fd), os.fstat(h.meta_fd)
+        mode = self._access().mode
         if (sem_ino == h.sem_ino and d.st_nlink and m.st_nlink and d.st_size == self._layout.size
-                and m.st_size == sidecar.SIZE):
+                and m.st_size == sidecar.SIZE and d.st_mode & 0o7777 == mode and m.st_mode & 0o7777 == mode
+                and sem_st is not None and sem_st.st_mode & 0o7777 == mode):
             return False
+        self._restore_modes(h, (d, m, sem_st if sem_ino == h.sem_ino else None), mode)
         repairs: list[str] = []
         if sem_ino is None or sem_ino != h.sem_ino:
             sem, created = self._open_sem()
@@ -423,6 +429,22 @@ class Segment:
         self._log.warning("segment_recreated", repairs=repairs)
         self._flush_now()
         return True
+
+    def _restore_modes(self, h: _Handles, stats: tuple[os.stat_result | None, ...], mode: int) -> None:
+        """Set the map's mode back on objects of ours that someone chmod'ed (e.g. 000, locking the ROS side out);
+        objects another user owns keep their mode (we may not change it; open() logged that)."""
+        data_st, meta_st, sem_st = stats
+        me = os.geteuid()
+        targets: tuple[tuple[os.stat_result | None, int | str, str], ...] = (
+            (data_st, h.data_fd, self.name), (meta_st, h.meta_fd, sidecar.name_of(self.name)),
+            (sem_st, self._sem_file, "semaphore"))
+        for st, target, label in targets:
+            if st is None or st.st_mode & 0o7777 == mode or st.st_uid != me:
+                continue
+            os.chmod(target, mode)
+            self._stats.modes_restored += 1
+            self._log.warning("segment_mode_restored", object=label, found=f"{st.st_mode & 0o7777:04o}",
+                              mode=f"{mode:04o}")
 
     def _check_shm(
         self, shm: posix_ipc.SharedMemory, name: str, size: int, repairs: list[str]
