@@ -271,8 +271,9 @@ class DeviceTask:
     async def _commands(self, *, online: bool) -> None:
         await self._outputs.look(online=online)
 
-    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False) -> Result:
-        return await self._outputs.write(slot, values, atomic=atomic)
+    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
+                     safe: bool = False) -> Result:
+        return await self._outputs.write(slot, values, atomic=atomic, command=command, safe=safe)
 
     # -- stop ---------------------------------------------------------------------------------------------
 
@@ -296,6 +297,20 @@ class DeviceTask:
                 self._log.error("SAFE VALUES NOT WRITTEN at stop: the device keeps its last command",
                                 error=str(exc) or "timed out")
         await self._segments.close_all(mark_lost=True)
+
+    async def failsafe(self) -> None:
+        """After a crash of this task: safe values to the device at once, bounded by the timeout; never raises
+        (the supervisor restarts the task after its backoff, and the restore then starts from safe values)."""
+        self._restore = True
+        pending = [s for s in self._slots if s.tracker is not None and s.tracker.safe_values()]
+        try:
+            async with asyncio.timeout(self._timeout * (2 + len(pending))):
+                for slot in pending:
+                    assert slot.tracker is not None
+                    slot.tracker.segment_lost()  # nothing commanded before the crash may come back by itself
+                    await self._write(slot, slot.tracker.safe_values(), command=False, safe=True)
+        except Exception as exc:  # a crashed task's last act must not crash the supervisor too
+            self._log.error("SAFE VALUES NOT WRITTEN after a crash", error=repr(exc))
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (used when a reload replaces us)."""

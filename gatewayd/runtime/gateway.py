@@ -101,6 +101,9 @@ class Gateway:
             except Exception:  # the one broad handler: a bug in one device must not stop the others
                 log.exception("device task crashed", device=task.device.name)
                 task.state = Quality.DEVICE_ERROR
+                # Nothing looks at its command segments until it runs again, so no deadman either: stop the
+                # device now rather than let its last command stand through the backoff.
+                await task.failsafe()
                 await asyncio.sleep(backoff.next_delay())
 
     async def _halt(self, name: str) -> Task:

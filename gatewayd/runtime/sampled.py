@@ -498,6 +498,23 @@ class SampleDeviceTask:
             task.cancel()
         await self._segments.close_all(mark_lost=True)
 
+    async def failsafe(self) -> None:
+        """After a crash of this task: safe values and the protocol's halt now, bounded; never raises. The
+        driver is restarted (and the outputs restored from safe values) when the supervisor runs us again."""
+        try:
+            async with asyncio.timeout(self._timeout * (2 + len(self._slots))):
+                if self._driver is not None and self._started:
+                    for slot in self._slots:
+                        if slot.tracker is not None:
+                            slot.tracker.segment_lost()
+                            if safe := slot.tracker.safe_values():
+                                await self._write(slot, safe, command=False, safe=True)
+                    await self._driver.halt("device task crashed")
+                await self._close_driver()
+        except Exception as exc:  # a crashed task's last act must not crash the supervisor too
+            self._log.error("SAFE STOP NOT CONFIRMED after a crash", error=repr(exc))
+        self._restore = True
+
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (a reload replaces us)."""
         self._segments.close_now()
