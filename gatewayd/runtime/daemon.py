@@ -177,6 +177,7 @@ class Daemon:
             log.error("reload refused", map=self.path, errors=len(errors), problems=errors)
             return f"reload refused: {len(errors)} error(s) in {self.path}; the old map runs on"
         await self.gateway.reload(config)
+        self._snapshot = None  # status shows the new graph at once (zenoh's reload below may take a while)
         if self.zenoh is not None:
             await self.zenoh.reload(config)
         elif config.zenoh is not None:
