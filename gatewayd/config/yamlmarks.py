@@ -321,8 +321,9 @@ class _Composer:
         except (ValueError, LookupError, AttributeError, TypeError, OverflowError) as exc:
             # SafeConstructor's own failures: int('ZZ', 16), bool_values['maybe'], date(2024, 2, 30), ...
             shown = text if len(text) <= 40 else f"{text[:37]}..."
-            why = f": {exc}" if tag == _TIMESTAMP and isinstance(exc, ValueError) else ""
-            hint = None if explicit else f'quote it if it is text: "{shown}"'
+            reason = str(exc)  # datetime's own are short and plain ("day is out of range for month")
+            why = f": {reason}" if tag == _TIMESTAMP and isinstance(exc, ValueError) and len(reason) <= 40 else ""
+            hint = None if explicit else "quote it if it is text" + (f': "{text}"' if shown == text else "")
             self._problem(_at(event), path, f"cannot read '{shown}' as {_SCALAR_KINDS[tag]}{why}", hint)
         return None
 
