@@ -148,9 +148,13 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
     path.write_text(MAP.format(channel=channel, segment=segment_name))
     config = load(path)
     published: list[int] = []
+    last_seq = [0]
 
     def observe(segment: ShmSegment) -> None:
-        if segment.name == segment_name:
+        # Publishes only (the sequence advanced): a quality change also calls the observer, and would shift the
+        # pairing of publishes with sends below by one.
+        if segment.name == segment_name and segment.seq != last_seq[0]:
+            last_seq[0] = segment.seq
             published.append(time.monotonic_ns())
 
     buses: list[DbcBus] = []

@@ -27,11 +27,13 @@ from typing import Any
 
 import can
 
+from gatewayd.codecs.cia402 import from_counts
 from gatewayd.config import load
 from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.model import Bus, CanopenBus
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm.client import unlink
+from gatewayd.shm.layout import Layout
 from gatewayd.shm.segment import Segment as ShmSegment
 from tools.bench.can import BURST, FULL, QUICK, RATE, Plan, Run, Sender, rate_figures
 from tools.bench.common import Figure, Stat, standalone, suffix, until
@@ -75,10 +77,15 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
     path.write_text(MAP.format(channel=channel, device=device, node=NODE))
     config = load(path)
     published: list[int] = []
+    contents: list[bytes] = []  # the segment's bytes at each publish: decoded after the run, paired by content
+    layouts: list[Layout] = []
 
     def observe(segment: ShmSegment) -> None:
-        if segment.name == segment_name:
+        if segment.name == segment_name and (not contents or segment.data is not contents[-1]):
             published.append(time.monotonic_ns())
+            contents.append(segment.data)
+            if not layouts:
+                layouts.append(segment.layout)
 
     sim = SimDrives(channel, [NODE])
     sim.start()
@@ -96,7 +103,9 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
         warm.close()
         await until(_at_least(published, 200), 10.0, "the warm-up frames")
         published.clear()
-        sender = Sender(channel, TPDO1, payloads(plan.frames), RATE, burst)
+        contents.clear()
+        frames = payloads(plan.frames)
+        sender = Sender(channel, TPDO1, frames, RATE, burst)
         cpu0 = time.process_time_ns()
         wall0 = time.perf_counter()
         sender.start()
@@ -106,7 +115,7 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
         wall = time.perf_counter() - wall0
         cpu = time.process_time_ns() - cpu0 - sender.cpu_ns
         sender.close()
-        latencies = sorted((p - s) / 1e6 for p, s in zip(published, sender.sent_ns, strict=False))
+        latencies = sorted(_paired(frames, sender.sent_ns, published, contents, layouts))
         return Run(
             rate=len(published) / (max(published) - min(sender.sent_ns)) * 1e9 if published else 0.0,
             lost=plan.frames - len(published),
@@ -121,6 +130,25 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
             await sim.stop()
         for _, segment in config.segments():
             unlink(segment.name)
+
+
+def _paired(frames: list[bytes], sent_ns: list[int], published: list[int], contents: list[bytes],
+            layouts: list[Layout]) -> list[float]:
+    """Latencies (ms) of the publishes paired with the frame whose velocity they carry: by content, never by
+    position (a quality change or a coalesced burst would shift a positional pairing into nonsense)."""
+    if not layouts:
+        return []
+    by_velocity: dict[float, int] = {}
+    for index, frame in enumerate(frames[: len(sent_ns)]):
+        (counts,) = struct.unpack_from("<i", frame, 2)
+        by_velocity.setdefault(round(from_counts(counts, 4096, 20.0), 9), index)
+    out = []
+    for at, data in zip(published, contents, strict=True):
+        velocity = layouts[0].unpack(data).get("velocity")
+        index = by_velocity.get(round(velocity, 9)) if isinstance(velocity, float) else None
+        if index is not None:
+            out.append((at - sent_ns[index]) / 1e6)
+    return out
 
 
 def _made(buses: list[CanopenNetwork], bus: Bus) -> CanopenNetwork:
