@@ -105,20 +105,21 @@ def oversized(tmp_path: Path) -> tuple[Path, int]:
 
 
 def test_a_map_over_the_size_cap_is_refused_where_the_cap_falls(tmp_path: Path) -> None:
-    """A map over 4 MiB is not parsed: one error at the line:col where the cap falls, naming its size and the cap."""
+    """A map over the cap (2 MiB) is not parsed: one error where the cap falls, naming its size and the cap."""
     path, line = oversized(tmp_path)
     size = path.stat().st_size
     config, problems = validate(path)
     assert config is None
     assert [(p.line, p.path) for p in problems] == [(line, "")]
     assert problems[0].message == (
-        f"the map is {size} bytes, over the size cap of 4 MiB ({MAX_BYTES} bytes); it is not read past here"
+        f"the map is {size} bytes, over the size cap of {MAX_BYTES // 2**20} MiB ({MAX_BYTES} bytes); "
+        "it is not read past here"
     )
     assert_refused(ctl_validate(path), path, [str(problems[0])[len(str(path)) + 1 :]], "stdout")
 
 
 def test_a_map_of_exactly_the_cap_is_read(tmp_path: Path) -> None:
-    """The cap is inclusive: a map of exactly 4 MiB is parsed (here, to its one real mistake at the end)."""
+    """The cap is inclusive: a map of exactly the cap is parsed (here, to its one real mistake at the end)."""
     path = tmp_path / "cap.yaml"
     body = VALID + "x-pad: "
     path.write_text(body + "a" * (MAX_BYTES - len(body) - len("\nbogus: 1\n")) + "\nbogus: 1\n")
