@@ -78,30 +78,38 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
     started_wall = time.time()
     with tempfile.TemporaryDirectory(prefix="gatewayd-soak-") as tmp:
         async with stack(Path(tmp), args.map) as s:
+            print(f"soak running: gatewayd pid {s.daemon.pid}, map {s.map_path}, for {args.duration:g} s",
+                  flush=True)
             stop = asyncio.Event()
             series = probes.ProcSeries()
             watcher = Watcher(s.config)
             commander = Commander(s.config, rate=args.rate, verify_every=args.verify_every)
             started = time.monotonic()
             faults = Faults(s, watcher, started)
+            no_more_faults = asyncio.Event()
             tasks = [asyncio.create_task(_sampler(s, series, stop)), asyncio.create_task(_reader(watcher, stop)),
                      asyncio.create_task(commander.run(stop))]
-            if args.fault_every > 0:
-                tasks.append(asyncio.create_task(faults.run(stop, args.fault_every, min(3.0, args.fault_every))))
+            injecting = asyncio.create_task(
+                faults.run(no_more_faults, args.fault_every, min(3.0, args.fault_every), started + args.duration)
+            )
             try:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), args.duration)  # set early only if the daemon exits
+                no_more_faults.set()  # a fault under way is finished and judged while everything still runs
+                await asyncio.wait_for(injecting, 30.0)
                 stop.set()
-                await asyncio.wait_for(asyncio.gather(*tasks), 60.0)
+                await asyncio.wait_for(asyncio.gather(*tasks), 30.0)
             finally:
-                for task in tasks:
+                for task in [*tasks, injecting]:
                     task.cancel()
                 watcher.close_all()
             exit_code = s.daemon.returncode
             elapsed = time.monotonic() - started
             log_tail = report.log_problems(s.log)
-    return report.build(args, started_wall, elapsed, series, watcher, commander.stats, faults.outcomes, exit_code,
-                        log_tail)
+    summary = report.build(args, started_wall, elapsed, series, watcher, commander.stats, faults.outcomes,
+                           exit_code, log_tail)
+    summary["run_dir"] = tmp
+    return summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -113,7 +121,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
     logs.configure(json=False, level=logging.WARNING)
     args = _parse(argv)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops like Ctrl-C: everything cleaned
+    # SIGINT even when started in the background of a script (which ignores it), and SIGTERM: both stop the soak
+    # like Ctrl-C, everything cleaned up.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         summary = asyncio.run(soak(args))
     except KeyboardInterrupt:

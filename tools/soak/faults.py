@@ -34,6 +34,7 @@ from tools.soak.watch import Watcher
 KINDS = ("reload", "status_burst", "unlink", "chmod")
 BURST = 200
 SETTLE = 2.0  # s the reader keeps watching after a fault's own checks, before its window closes
+LAST = 8.0  # s before the end of the run when no fault starts any more (one takes up to ~3 waits + SETTLE)
 BACK_WITHIN = 3.0  # s a re-created object or a restored mode may take (the daemon checks once per poll period)
 
 
@@ -87,8 +88,11 @@ class Faults:
         self._targets = list(watcher.segments)
         self._turn = 0
 
-    async def run(self, stop: asyncio.Event, every: float, first: float) -> None:
-        """Inject until `stop`: the first after `first` s, then one per `every` s, kinds in rotation."""
+    async def run(self, stop: asyncio.Event, every: float, first: float, end: float) -> None:
+        """Inject until `stop`: the first after `first` s, then one per `every` s, kinds in rotation; none that
+        would start within LAST s of the monotonic time `end` (it could not finish inside the run). every 0: none."""
+        if every <= 0:
+            return
         delay = first
         while True:
             try:
@@ -97,6 +101,8 @@ class Faults:
             except TimeoutError:
                 pass
             begun = time.monotonic()
+            if end - begun < LAST:
+                return
             await self.one(KINDS[self._turn % len(KINDS)])
             self._turn += 1
             delay = max(0.0, every - (time.monotonic() - begun))
