@@ -171,9 +171,11 @@ async def started(make_config: Callable[..., Config], peer_for: Callable[[Config
 
 
 async def test_each_frame_is_published_at_once_with_its_stamp(started: Started) -> None:
-    """Every ChargerStatus frame becomes one publish of all its signals, physical values, the frame's time."""
+    """A ChargerStatus frame alone in its wake-up becomes one publish of all its signals, physical values, the
+    frame's time."""
     before = time.time()
     started.peer.send(STATUS, STATUS_VALUES)
+    await started.sink.wait(1)
     started.peer.send(STATUS, {**STATUS_VALUES, "Counter": 8})
     await started.sink.wait(2)
     (first, stamp), (second, _) = started.sink.samples
@@ -183,6 +185,22 @@ async def test_each_frame_is_published_at_once_with_its_stamp(started: Started) 
     assert second["ChargerStatus.Counter"] == 8
     assert stamp is not None and before - 1 <= stamp <= time.time()
     assert started.driver.status()["received"]["ChargerStatus"] == 2
+    assert started.driver.status()["coalesced"] == 0
+
+
+async def test_a_batch_of_frames_publishes_once_latest_wins(started: Started) -> None:
+    """Frames the link delivers as one batch (one wake-up) are one publish carrying the last frame's values;
+    the others are counted as coalesced, all as received."""
+    frames = [can.Message(arbitration_id=STATUS.frame_id, is_extended_id=False, timestamp=1000.0 + n,
+                          data=STATUS.encode({**STATUS_VALUES, "Counter": n})) for n in range(10)]
+    started.bus.link.deliver_batch(frames)
+    await started.sink.wait(1)
+    assert len(started.sink.samples) == 1
+    values, stamp = started.sink.samples[0]
+    assert (values["ChargerStatus.Counter"], stamp) == (9, 1009.0)
+    status = started.driver.status()
+    assert (status["received"]["ChargerStatus"], status["coalesced"]) == (10, 9)
+    assert started.bus.status()["coalesced"] == 9 and started.bus.status()["frames_in"] == 10
 
 
 async def test_wrong_length_frames_are_counted_never_published(started: Started) -> None:

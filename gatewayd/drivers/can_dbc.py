@@ -4,7 +4,8 @@
       │  every received frame: one dict lookup by (id, extended) → the drivers that receive that message
       ▼
     DbcDevice (one device of the map)
-      receive: the message's generated decoder (gatewayd.codecs.dbc) → sink.publish(values, frame stamp)
+      receive: the message's generated decoder (gatewayd.codecs.dbc) → sink.publish(values, frame stamp);
+               the frames of one wake-up of the link are folded into one publish (canio.BatchSink)
                a frame whose length is not the DBC's is counted (wrong_length) and never published
       send:    per to_device segment, every `cycle` seconds, each of its messages that has been commanded,
                encoded from the latest values; `command()` updates them and sends at once; `halt()` sends
@@ -26,7 +27,7 @@ import can
 import structlog
 
 from gatewayd.codecs.dbc import MessageCodec, compile_message
-from gatewayd.drivers.canio import CanLink
+from gatewayd.drivers.canio import BatchSink, CanLink
 from gatewayd.errors import EncodeError, FrameError, GatewayError, TransportError
 from gatewayd.model import CanBus, Device, Direction, Field, Quality, Result, Segment, Value
 from gatewayd.types import Sink
@@ -168,6 +169,7 @@ class DbcDevice:
         self._receivers: list[tuple[int, Receiver]] = []
         self._out: dict[str, _Outgoing] = {}
         self._sink: Sink | None = None
+        self._batch: BatchSink | None = None
         self._lost: str | None = None
         self.received: dict[str, int] = {}
         self.wrong_length = 0
@@ -183,7 +185,8 @@ class DbcDevice:
         await self.close()
         if not self._codecs:
             self._codecs = load_codecs(self._path)
-        self._sink = sink
+        self._batch = BatchSink(sink, self._bus.link)  # a burst's frames of one message: one publish
+        sink = self._sink = self._batch
         self._lost = None
         self._bus.join(self)
         for name in self._incoming():
@@ -320,6 +323,8 @@ class DbcDevice:
         out.timer = loop.call_at(out.due, tick)
 
     def status(self) -> dict[str, Any]:
-        """Frames received per message, bad frames, frames sent and send errors."""
-        return {"received": dict(self.received), "wrong_length": self.wrong_length,
+        """Frames received per message, publishes folded into a later one of the same batch (their frames are
+        delivered), bad frames, frames sent and send errors."""
+        return {"received": dict(self.received), "coalesced": self._batch.coalesced if self._batch else 0,
+                "wrong_length": self.wrong_length,
                 "undecodable": self.undecodable, "sent": self.sent, "send_errors": self.send_errors}

@@ -1,16 +1,23 @@
-"""The python-can edge shared by the CAN drivers: open an interface, hand every frame to the event loop, send.
+"""The CAN edge shared by the CAN drivers: open an interface, hand every frame to the event loop, send.
 
     CanLink(interface, channel, bitrate)
-      open()        can.Bus(...) in a worker thread (slcan adapters take a moment to answer)
+      open()        slcan: our own reader on the tty; anything else: can.Bus(...) in a worker thread
       subscribe(f)  f(msg) is called on the event loop for every frame received, in order
       send(...)     from the loop or from a worker thread (canopen's SDO client); one lock serializes them
       on_lost(f)    f(TransportError) on the loop, once, when the interface fails (read error, bus off)
       close()
 
-Receiving: an interface with a file descriptor (socketcan, slcan on a tty) is read by the loop itself
-(`add_reader`), up to `BATCH` frames per wake-up; one without (python-can's `virtual`) is read by python-can's
-own `Notifier` thread, which queues frames and wakes the loop once per batch (`call_soon_threadsafe`). Either way every
-subscriber runs on the loop thread, which alone owns gateway state.
+Receiving: an slcan adapter's tty is opened raw and read by the loop itself (`add_reader`), everything the
+tty holds in one `os.read` (up to SLCAN_READ bytes), split into frames by gatewayd.codecs.slcan: python-can's
+slcan reads its port one byte per call, which cost ~3x the rest of the path per frame. socketcan is read by
+the loop through python-can, up to `BATCH` frames per wake-up; an interface without a descriptor (python-can's
+`virtual`) by python-can's own `Notifier` thread, which queues frames and wakes the loop once per batch
+(`call_soon_threadsafe`). Either way every subscriber runs on the loop thread, which alone owns gateway state.
+
+Batches: the frames of one wake-up are delivered as a batch, and a driver's `BatchSink` folds the publishes
+it makes during a batch into one, handed to the runtime after the batch (latest value of each key wins):
+a burst that updates one segment publishes it once per loop turn. Folded publishes are counted
+(`coalesced`), their frames are delivered, not lost: the publish that follows carries their successors.
 
 Bus off: socketcan reports it as an error frame whose id has CAN_ERR_BUSOFF (0x40) set; it fails the link
 (TransportError), and the runtime reopens it with backoff.
@@ -20,22 +27,32 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import collections.abc
 import contextlib
+import os
+import select
+import termios
 import threading
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import can
 import structlog
 
+from gatewayd.codecs import slcan
 from gatewayd.errors import TransportError
-from gatewayd.model import CanBus, CanopenBus
+from gatewayd.model import CanBus, CanopenBus, Quality, Value
+from gatewayd.types import Sink
 
 log = structlog.get_logger()
 
 BATCH = 64  # frames read per loop wake-up on a descriptor: bounded, so a flood cannot starve the loop
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: bus off, in an error frame's id
 SLCAN_SETTLE = 0.1  # python-can waits 2 s after opening a serial adapter by default (for boards that reset)
+SLCAN_READ = 4096  # bytes read per wake-up: ~186 frames, a 10 ms burst of a saturated bus is ~1,630 bytes
+SLCAN_BAUD = termios.B115200  # python-can's default tty rate; USB CDC adapters ignore it
+SEND_TIMEOUT = 0.05  # how long a send may wait for room in the tty's output buffer (python-can's bus.send too)
 
 Handler = Callable[[can.Message], None]
 
@@ -64,13 +81,132 @@ class _Edge(can.Listener):
         with self._lock:
             batch, self._queue = self._queue, collections.deque()
             self._scheduled = False
-        deliver = self._link.deliver
-        for msg in batch:
-            deliver(msg)
+        self._link.deliver_batch(batch)
 
     def on_error(self, exc: Exception) -> None:
         with contextlib.suppress(RuntimeError):
             self._loop.call_soon_threadsafe(self._link.fail, f"receiving failed: {exc}")
+
+
+class SlcanPort:
+    """The host end of an slcan adapter: its tty raw and non-blocking, read whole by the loop, written by any
+    thread (under the link's send lock)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.splitter = slcan.Splitter()
+
+    @classmethod
+    async def open(cls, channel: str, bitrate: int) -> SlcanPort:
+        """Open the tty (`path` or python-can's `path@baud`), settle, flush, open the CAN channel; OSError or
+        ValueError when it cannot."""
+        path, _, baud = channel.partition("@")
+        commands = slcan.open_commands(bitrate)
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)  # never waits: no carrier needed
+        try:
+            _raw(fd, int(baud) if baud else None)
+            await asyncio.sleep(SLCAN_SETTLE)
+            termios.tcflush(fd, termios.TCIFLUSH)  # whatever the adapter said before we opened its channel
+            port = cls(fd)
+            port.write(commands)
+        except BaseException:
+            os.close(fd)
+            raise
+        return port
+
+    def read(self) -> list[can.Message] | None:
+        """The frames that arrived (one read); None when the tty has closed (the adapter is gone)."""
+        try:
+            chunk = os.read(self.fd, SLCAN_READ)
+        except (BlockingIOError, InterruptedError):
+            return []
+        if not chunk:
+            return None
+        return self.splitter.feed(chunk, time.time())
+
+    def write(self, data: bytes) -> None:
+        """All of `data`, waiting up to SEND_TIMEOUT for room; OSError (TimeoutError when full)."""
+        deadline = 0.0
+        while data:
+            try:
+                data = data[os.write(self.fd, data) :]
+                continue
+            except BlockingIOError:
+                pass
+            now = time.monotonic()
+            deadline = deadline or now + SEND_TIMEOUT
+            if now >= deadline:
+                raise TimeoutError("the adapter's output buffer stays full")
+            select.select([], [self.fd], [], deadline - now)
+
+    def close(self) -> None:
+        """Close the CAN channel (best effort: the adapter may be gone) and the tty."""
+        with contextlib.suppress(OSError):
+            os.write(self.fd, slcan.CLOSE)
+        os.close(self.fd)
+
+
+def _raw(fd: int, baud: int | None) -> None:
+    """The tty as a byte pipe: no echo, no line editing or CR/NL mapping, 8N1, no flow control (pyserial's
+    set-up); the speed python-can uses unless the channel names one."""
+    attrs = termios.tcgetattr(fd)
+    attrs[0] = 0  # iflag: no CR/NL mapping, no parity marks, no XON/XOFF
+    attrs[1] = 0  # oflag: no output processing
+    attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL  # cflag: 8 bits, receiver on, ignore modem lines
+    attrs[3] = 0  # lflag: no canonical mode, no echo, no signals
+    speed = getattr(termios, f"B{baud}", SLCAN_BAUD) if baud else SLCAN_BAUD
+    attrs[4] = attrs[5] = speed
+    attrs[6][termios.VMIN] = 0
+    attrs[6][termios.VTIME] = 0
+    termios.tcsetattr(fd, termios.TCSANOW, attrs)
+
+
+class BatchSink:
+    """A driver's Sink in front of the runtime's: while its link delivers a batch of frames, publishes are
+    folded into one (latest value of each key and the latest stamp win), handed on right after the batch; at
+    any other time they pass at once. `lost` and `outputs_dropped` hand on what is folded first, keeping order."""
+
+    __slots__ = ("_link", "_pending", "_sink", "_stamp", "coalesced")
+
+    def __init__(self, sink: Sink, link: CanLink) -> None:
+        self._sink = sink
+        self._link = link
+        self._pending: dict[str, Value] | None = None
+        self._stamp: float | None = None
+        self.coalesced = 0  # publishes folded into a later one
+
+    def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
+        """Now, or after the batch being delivered, folded with the batch's other publishes."""
+        link = self._link
+        if not link.batching:
+            self._sink.publish(values, stamp)
+            return
+        pending = self._pending
+        if pending is None:
+            self._pending = dict(values)
+            link.after_batch(self.flush)
+        else:
+            pending.update(values)
+            self.coalesced += 1
+            link.coalesced += 1
+        self._stamp = stamp
+
+    def flush(self) -> None:
+        """Hand the folded publish on (the link calls this after the batch)."""
+        pending = self._pending
+        if pending is not None:
+            self._pending = None
+            self._sink.publish(pending, self._stamp)
+
+    def lost(self, quality: Quality, reason: str) -> None:
+        """After what was folded: the device's segments say so until its next publish."""
+        self.flush()
+        self._sink.lost(quality, reason)
+
+    def outputs_dropped(self, reason: str) -> None:
+        """After what was folded: the device no longer holds its commands."""
+        self.flush()
+        self._sink.outputs_dropped(reason)
 
 
 class CanLink:
@@ -88,7 +224,11 @@ class CanLink:
         self.send_errors = 0
         self.read_errors = 0
         self.handler_errors = 0
+        self.coalesced = 0  # publishes folded by the drivers' BatchSinks (their frames are delivered)
+        self.batching = False  # a batch of frames is being delivered: BatchSinks fold publishes
+        self._after: list[Callable[[], None]] = []
         self._bus: can.BusABC | None = None
+        self._port: SlcanPort | None = None
         self._notifier: can.Notifier | None = None
         self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -104,14 +244,7 @@ class CanLink:
     @property
     def up(self) -> bool:
         """Open and not failed."""
-        return self._bus is not None and self._failure is None
-
-    @property
-    def bus(self) -> can.BusABC:
-        """The python-can bus (open links only)."""
-        if self._bus is None:
-            raise TransportError(f"CAN interface {self.name} is not open")
-        return self._bus
+        return (self._bus is not None or self._port is not None) and self._failure is None
 
     def subscribe(self, handler: Handler) -> None:
         """Call `handler(msg)` on the loop for every frame received from now on."""
@@ -131,17 +264,22 @@ class CanLink:
         if self.up:
             return
         await self.close()
-        self._loop = asyncio.get_running_loop()
-        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "bitrate": self.bitrate}
-        if self.interface == "slcan":
-            kwargs["sleep_after_open"] = SLCAN_SETTLE
-            kwargs["timeout"] = 0  # the port's read timeout: recv(0) on the loop must never wait for bytes
+        self._loop = loop = asyncio.get_running_loop()
         try:
-            self._bus = await asyncio.to_thread(can.Bus, **kwargs)
+            if self.interface == "slcan":
+                self._port = port = await SlcanPort.open(self.channel, self.bitrate)
+            else:
+                kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel,
+                                          "bitrate": self.bitrate}
+                self._bus = await asyncio.to_thread(can.Bus, **kwargs)
         except (can.CanError, OSError, ValueError) as exc:
             raise TransportError(f"cannot open CAN interface {self.interface}:{self.channel}: {exc}") from exc
         self._failure = None
-        self._start_receiving(self._bus, self._loop)
+        if self._bus is not None:
+            self._start_receiving(self._bus, loop)
+        else:
+            self._fd = port.fd
+            loop.add_reader(port.fd, self._slcan_readable)
         log.info("can open", bus=self.name, interface=self.interface, channel=self.channel)
 
     def _start_receiving(self, bus: can.BusABC, loop: asyncio.AbstractEventLoop) -> None:
@@ -159,15 +297,49 @@ class CanLink:
         bus = self._bus
         if bus is None:
             return
+        batch: list[can.Message] = []
         for _ in range(BATCH):
             try:
                 msg = bus.recv(0)
             except (can.CanError, OSError) as exc:
+                self.deliver_batch(batch)
                 self.fail(f"receiving failed: {exc}")
                 return
             if msg is None:
-                return
-            self.deliver(msg)
+                break
+            batch.append(msg)
+        self.deliver_batch(batch)
+
+    def _slcan_readable(self) -> None:
+        port = self._port
+        if port is None:
+            return
+        try:
+            batch = port.read()
+        except OSError as exc:  # EIO: the pty's other end or the USB adapter went away
+            self.fail(f"receiving failed: {exc}")
+            return
+        if batch is None:
+            self.fail("receiving failed: the adapter closed the line")
+            return
+        self.deliver_batch(batch)
+
+    def deliver_batch(self, batch: collections.abc.Iterable[can.Message]) -> None:
+        """The frames of one wake-up, in order; then what the drivers' BatchSinks folded is published."""
+        self.batching = True
+        try:
+            deliver = self.deliver
+            for msg in batch:
+                deliver(msg)
+        finally:
+            self.batching = False
+            after, self._after = self._after, []
+            for flush in after:
+                flush()
+
+    def after_batch(self, flush: Callable[[], None]) -> None:
+        """Call `flush()` when the batch being delivered is done (BatchSink)."""
+        self._after.append(flush)
 
     def deliver(self, msg: can.Message) -> None:
         """One received frame to every subscriber (on the loop); error frames are counted, not delivered."""
@@ -201,9 +373,21 @@ class CanLink:
         """Send one frame now (any thread); TransportError when the interface refuses it or is down.
 
         `extended`: a 29-bit identifier (None: when the id does not fit 11 bits; a DBC says it explicitly)."""
-        bus = self._bus
-        if bus is None or self._failure is not None:
+        bus, port = self._bus, self._port
+        if (bus is None and port is None) or self._failure is not None:
             raise self._failure or TransportError(f"CAN interface {self.name} is not open")
+        if port is not None:
+            line = slcan.encode(arbitration_id, data, arbitration_id > 0x7FF if extended is None else extended,
+                                remote)
+            with self.send_lock:
+                try:
+                    port.write(line)
+                except OSError as exc:
+                    self.send_errors += 1
+                    raise TransportError(f"CAN interface {self.name}: sending failed: {exc}") from exc
+                self.frames_out += 1
+            return
+        assert bus is not None
         msg = can.Message(
             arbitration_id=arbitration_id,
             data=data,
@@ -229,6 +413,10 @@ class CanLink:
     async def close(self) -> None:
         """Stop receiving and shut the interface down (idempotent)."""
         self._stop_receiving()
+        port, self._port = self._port, None
+        if port is not None:
+            with self.send_lock:  # a worker thread's send has finished with the fd
+                port.close()
         bus, self._bus = self._bus, None
         if bus is not None:
             try:
@@ -247,4 +435,6 @@ class CanLink:
             "send_errors": self.send_errors,
             "read_errors": self.read_errors,
             "handler_errors": self.handler_errors,
+            "coalesced": self.coalesced,
+            **({"bad_lines": self._port.splitter.bad_lines} if self._port is not None else {}),
         }
