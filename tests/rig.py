@@ -4,6 +4,8 @@
         await rig.until(lambda: rig.dump("conveyor")["segments"][...]["quality"] == "GOOD")
 
 Segment names in the template carry `{sfx}`, replaced by a per-test suffix so tests never share /dev/shm names.
+Every daemon the rig starts runs `--loop $GATEWAYD_TEST_LOOP` (default auto: uvloop when installed); `make unit`
+runs the daemon-level tests a second time with GATEWAYD_TEST_LOOP=asyncio.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from gatewayd.shm.client import unlink
 
 _counter = itertools.count()
 REPO = Path(__file__).resolve().parent.parent
+LOOP = os.environ.get("GATEWAYD_TEST_LOOP", "auto")  # gatewayd --loop for every daemon the rig starts
 
 
 def suffix() -> str:
@@ -79,7 +82,7 @@ class Rig:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(self.map_path),
-             "--control-socket", self.socket, "--log", "json"],
+             "--control-socket", self.socket, "--log", "json", "--loop", LOOP],
             stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
         )
         await until(self._ready, 15.0, "gatewayd to answer on its control socket")

@@ -221,6 +221,8 @@ def _scalars(counters: dict[str, Any]) -> str:
 def print_status(status: dict[str, Any]) -> None:
     """The human form of the daemon's status reply."""
     print(f"gatewayd: {status['summary']} (map {status['map']}, up {status['uptime_s']} s)")
+    if "loop" in status:  # a daemon from before --loop does not say
+        print(f"  event loop: {status['loop']} {status.get('loop_version', '')}".rstrip())
     for name, bus in status["buses"].items():
         print(f"  bus {name} ({bus['kind']}): {'up' if bus['up'] else 'DOWN'}, connects {bus['connects']}, "
               f"reconnects {bus['reconnects']}, failures {bus['failures']}")

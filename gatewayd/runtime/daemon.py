@@ -10,6 +10,7 @@ import resource
 import signal
 import sys
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import structlog
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
 STALL_LIMIT = 2.0  # seconds the loop may lag before the watchdog stops being fed
 STATUS_MAX_AGE = 0.2  # seconds a status snapshot is served for: many pollers cost one build per interval
 FD_RESERVE = 128  # descriptors kept free beyond the control socket's share: segments, reconnects, reloads
+EX_USAGE = 64  # sysexits.h EX_USAGE: the command line asks for what this installation cannot do (--loop uvloop)
+LOOPS = ("auto", "asyncio", "uvloop")
 
 log = structlog.get_logger()
 
@@ -56,6 +59,7 @@ class Daemon:
         self._control: ControlServer | None = None
         self._snapshot: tuple[float, bytes] | None = None  # (monotonic time built, encoded status reply)
         self._limited = RateLimitedLog(log, 10.0)
+        self.loop: dict[str, str] = {}  # {"loop": "uvloop"|"asyncio", "loop_version": ...}, set by run()
 
     def _zenoh(self, config: Config) -> ZenohPublisher | None:
         if config.zenoh is None:
@@ -67,6 +71,7 @@ class Daemon:
     def status(self) -> dict[str, Any]:
         """What `gatewayctl status` shows (also answered over zenoh for `--remote`)."""
         status = self.gateway.status()
+        status.update(self.loop)
         if self.zenoh is not None:
             status["zenoh"] = self.zenoh.status()
         if self._control is not None:
@@ -85,6 +90,7 @@ class Daemon:
     async def run(self) -> int:
         """Start, serve until SIGTERM/SIGINT, stop with safe values; the exit status."""
         loop = asyncio.get_running_loop()
+        self.loop = loop_info(loop)
         loop.add_signal_handler(signal.SIGTERM, self._stop.set)
         loop.add_signal_handler(signal.SIGINT, self._stop.set)
         loop.add_signal_handler(signal.SIGHUP, self._on_hup)
@@ -97,7 +103,7 @@ class Daemon:
             log.error("segment unavailable", segment=name, error=error)
         self._notify.send(READY="1", STATUS=self.gateway.summary())
         log.info("gatewayd ready", map=self.path, devices=len(self.gateway.config.devices),
-                 control_socket=self._socket, pid=os.getpid())
+                 control_socket=self._socket, pid=os.getpid(), **self.loop)
         health = asyncio.create_task(self._health(), name="health")
         await self._stop.wait()
         log.info("stopping")
@@ -246,13 +252,69 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--control-socket", help="override gateway.control_socket")
     parser.add_argument("--log", choices=["auto", "json", "console"], default="auto")
     parser.add_argument("--check", action="store_true", help="validate the map and exit")
+    parser.add_argument("--loop", choices=LOOPS, default="auto",
+                        help="event loop: uvloop when installed (auto, the default), or the one named")
     return parser.parse_args(argv)
 
 
+class LoopUnavailable(Exception):
+    """`--loop uvloop` where uvloop cannot be imported."""
+
+
+LoopFactory = Callable[[], asyncio.AbstractEventLoop]
+
+
+def loop_factory(choice: str) -> LoopFactory | None:
+    """The event loop factory for `--loop` (None: asyncio's own loop); LoopUnavailable for a missing uvloop.
+
+    auto takes uvloop when it imports, whatever the reason it does not (absent, or built for another Python).
+
+    uvloop's own `time()` is libuv's clock: whole milliseconds, truncated, so up to 1 ms behind CLOCK_MONOTONIC
+    (and CLOCK_MONOTONIC_COARSE on kernels whose tick is 1 ms or finer). gatewayd takes `loop.time()` to be
+    CLOCK_MONOTONIC in full: the RTU master stamps frames with it and FineTimer arms a timerfd on that clock at
+    such a deadline, then checks `loop.time() >= deadline` on expiry — with uvloop's clock that check fails for
+    up to a millisecond after the timerfd fired, the one-shot timer is never re-armed and the RS-485 line hangs
+    (tests/test_rtu_daemon.py stalls). So the loop gatewayd runs is uvloop's with asyncio's clock,
+    `time.monotonic()`; uvloop's timers still fire on its millisecond clock (call_later rounds the delay to a
+    millisecond), which only makes a timer up to ~1.5 ms early or late, as asyncio's may be late.
+    """
+    if choice == "asyncio":
+        return None
+    try:
+        import uvloop
+    except ImportError as exc:
+        if choice == "uvloop":
+            raise LoopUnavailable(f"uvloop cannot be imported ({exc}); install it (pip install uvloop, or "
+                                  f"Debian's python3-uvloop) or run with --loop asyncio or auto") from exc
+        return None
+
+    class MonotonicUVLoop(uvloop.Loop):
+        """uvloop with asyncio's clock (see above); call_at and asyncio.timeout_at go through time()."""
+
+        def time(self) -> float:
+            return time.monotonic()
+
+    return MonotonicUVLoop
+
+
+def loop_info(loop: asyncio.AbstractEventLoop) -> dict[str, str]:
+    """Which event loop runs the daemon, with its version (Python's for asyncio): the status and ready event."""
+    uvloop = sys.modules.get("uvloop")
+    if uvloop is not None and isinstance(loop, uvloop.Loop):
+        return {"loop": "uvloop", "loop_version": str(getattr(uvloop, "__version__", "?"))}
+    return {"loop": "asyncio", "loop_version": sys.version.split()[0]}
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `gatewayd` command; returns the exit status (78 for an invalid map)."""
+    """Entry point of the `gatewayd` command; returns the exit status (78 for an invalid map, 64 for a
+    `--loop uvloop` that cannot be had)."""
     args = parse_args(argv)
     logs.configure(json=None if args.log == "auto" else args.log == "json")
+    try:
+        factory = loop_factory(args.loop)
+    except LoopUnavailable as exc:
+        print(f"gatewayd: --loop uvloop: {exc}", file=sys.stderr)
+        return EX_USAGE
     path = config_path(args.config)
     config, problems = validate(path)
     if report(problems) or config is None:
@@ -261,7 +323,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         return 0
     raise_fd_limit()
-    return asyncio.run(Daemon(config, path, args.control_socket).run())
+    with asyncio.Runner(loop_factory=factory) as runner:
+        return runner.run(Daemon(config, path, args.control_socket).run())
 
 
 if __name__ == "__main__":
