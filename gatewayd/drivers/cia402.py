@@ -35,6 +35,7 @@ from gatewayd.drivers.cia402_node import Drive
 from gatewayd.drivers.cia402_settings import DriveSettings
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
 from gatewayd.model import Device, Quality, Result, Value
+from gatewayd.ratelog import RateLimitedLog
 from gatewayd.types import Sink
 
 log = structlog.get_logger()
@@ -62,6 +63,7 @@ class DriveGroup:
         self._was_enabled = False
         self.speed_limit: float | None = self.settings.max_wheel_speed  # rad/s at the wheel; EDS default at start
         self._log = log.bind(device=device.name)
+        self._limited = RateLimitedLog(self._log, 5.0)  # commands repeat at the writer's rate
 
     # -- lifecycle ------------------------------------------------------------------------------------------
 
@@ -144,7 +146,7 @@ class DriveGroup:
         try:
             speeds, clamped = self._speeds(values)
         except ValueError as exc:
-            self._log.warning("motion command refused; drives set to zero", reason=str(exc))
+            self._limited.warning("motion command refused; drives set to zero", reason=str(exc))
             for drive in self.drives.values():
                 drive.set_velocity(0.0)
             return Result.REFUSED

@@ -15,7 +15,10 @@ import structlog
 from gatewayd.codecs.modbus import WriteRequest, encode, plan_writes
 from gatewayd.errors import DeviceError, TransportError
 from gatewayd.model import Device, Quality, Result, Value
+from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.slots import DeviceStats, Slot
+
+LOG_EVERY = 5.0  # seconds between two log lines of one repeating command problem
 
 Send = Callable[[Sequence[WriteRequest]], Awaitable[None]]
 Guard = Callable[[Slot, Awaitable[Any]], Awaitable[Any]]
@@ -32,6 +35,9 @@ class Outputs:
         self._send = send
         self._guard = guard
         self._log = log
+        # Commands come at the writer's publish rate (10 Hz from a ROS node): a refusal is logged once per
+        # LOG_EVERY per segment and field, the repeats counted (the result code answers every one).
+        self._limited = RateLimitedLog(log, LOG_EVERY)
 
     async def restore(self) -> None:
         """After startup or a loss of contact: constants (device settings), then safe values, then the level
@@ -85,7 +91,8 @@ class Outputs:
                 continue
             if not online:
                 if decision.writes:
-                    self._log.warning("command not delivered: device unreachable", segment=slot.segment.name,
+                    self._limited.warning("command not delivered: device unreachable",
+                                          key=("unreachable", slot.segment.name), segment=slot.segment.name,
                                       fields=sorted(decision.writes))
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
@@ -119,7 +126,8 @@ class Outputs:
             results[name] = enc.result
             if enc.result is Result.REFUSED:
                 refused.append(name)
-                self._log.warning("command refused", segment=slot.segment.name, field=name, reason=enc.reason)
+                self._limited.warning("command refused", key=(slot.segment.name, name), segment=slot.segment.name,
+                                      field=name, reason=enc.reason)
             else:
                 if enc.result is Result.CLAMPED:
                     self._stats.clamped += 1
@@ -130,7 +138,8 @@ class Outputs:
             for name in values if atomic else refused:
                 tracker.forget(name)  # never replayed after a reconnect either
             if atomic:
-                self._log.warning("command refused whole: nothing written", segment=slot.segment.name,
+                self._limited.warning("command refused whole: nothing written", key=("whole", slot.segment.name),
+                                      segment=slot.segment.name,
                                   refused=refused, held_back=sorted(set(values) - set(refused)))
                 return Result.REFUSED
         if words:
@@ -139,7 +148,8 @@ class Outputs:
                 await self._send(batch)
             except DeviceError as exc:
                 self._stats.device_errors += 1
-                self._log.error("command failed", segment=slot.segment.name, error=str(exc))
+                self._limited.error("command failed", key=("failed", slot.segment.name), segment=slot.segment.name,
+                                error=str(exc))
                 tracker.settle(values, {}, command=command)
                 return Result.DEVICE_ERROR
             except TransportError:

@@ -34,9 +34,11 @@ from gatewayd.codecs import limits
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
+from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import LinkDown, Reconnecting
+from gatewayd.runtime.outputs import LOG_EVERY
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import SampleBus, SampleDriver
@@ -109,6 +111,7 @@ class SampleDeviceTask:
         self._checked_at = 0.0
         self.last_beat = time.monotonic()
         self._log = log.bind(device=device.name)
+        self._limited = RateLimitedLog(self._log, LOG_EVERY)  # repeating command problems (outputs.py)
         self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
         self._guard = self._segments.guard
         self._lose = self._segments.lose
@@ -359,7 +362,8 @@ class SampleDeviceTask:
         for slot in self._slots:
             if slot.tracker is not None:
                 slot.tracker.invalidate()
-        self._log.info("device dropped its outputs; the next command is sent again", reason=reason)
+        self._limited.info("device dropped its outputs; the next command is sent again", key="dropped",
+                           reason=reason)
 
     async def _commands(self, *, online: bool) -> None:
         now = time.monotonic()
@@ -385,7 +389,8 @@ class SampleDeviceTask:
                 continue
             if not online:
                 if decision.writes:
-                    self._log.warning("command not delivered: device unreachable", segment=slot.segment.name,
+                    self._limited.warning("command not delivered: device unreachable",
+                                          key=("unreachable", slot.segment.name), segment=slot.segment.name,
                                       fields=sorted(decision.writes))
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
@@ -426,7 +431,8 @@ class SampleDeviceTask:
             results[name] = checked.result
             if checked.result is Result.REFUSED or checked.value is None:
                 refused.append(name)
-                self._log.warning("command refused", segment=slot.segment.name, field=name, reason=checked.reason)
+                self._limited.warning("command refused", key=(slot.segment.name, name), segment=slot.segment.name,
+                                      field=name, reason=checked.reason)
             else:
                 if checked.result is Result.CLAMPED:
                     self.stats.clamped += 1
@@ -437,7 +443,8 @@ class SampleDeviceTask:
             for name in values if atomic else refused:
                 tracker.forget(name)
             if atomic:
-                self._log.warning("command refused whole: nothing sent", segment=slot.segment.name,
+                self._limited.warning("command refused whole: nothing sent", key=("whole", slot.segment.name),
+                                      segment=slot.segment.name,
                                   refused=refused)
                 return Result.REFUSED
         if not keyed:
@@ -450,7 +457,8 @@ class SampleDeviceTask:
             result = await self._driver.command(slot.segment.name, keyed)
         except DeviceError as exc:
             self.stats.device_errors += 1
-            self._log.error("command failed", segment=slot.segment.name, error=str(exc))
+            self._limited.error("command failed", key=("failed", slot.segment.name), segment=slot.segment.name,
+                                error=str(exc))
             tracker.settle(values, {}, command=command)
             return Result.DEVICE_ERROR
         except GatewayError:
