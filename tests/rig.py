@@ -30,7 +30,6 @@ from gatewayd.shm.client import unlink
 
 _counter = itertools.count()
 REPO = Path(__file__).resolve().parent.parent
-LOOP = os.environ.get("GATEWAYD_TEST_LOOP", "auto")  # gatewayd --loop for every daemon the rig starts
 
 
 def suffix() -> str:
@@ -79,10 +78,11 @@ class Rig:
 
     async def start(self) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        loop = os.environ.get("GATEWAYD_TEST_LOOP", "auto")  # gatewayd --loop, read at each start
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(self.map_path),
-             "--control-socket", self.socket, "--log", "json", "--loop", LOOP],
+             "--control-socket", self.socket, "--log", "json", "--loop", loop],
             stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
         )
         await until(self._ready, 15.0, "gatewayd to answer on its control socket")
