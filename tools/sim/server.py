@@ -10,6 +10,10 @@ Fault injection, for tests (all of it only affects requests from clients, never 
 - `delay = 0.3`: every request is answered that many seconds late. pymodbus's server stamps a late reply
   with the transaction id of the last request received on that connection, so a client that sends again
   after a timeout on the same connection can take the late reply for its new request.
+- `reply_delay = 0.3`: every reply is sent that many seconds after it was made, with its own transaction id
+  (unlike `delay`): a well-behaved device that is slow, whose late replies a client can recognise. Works
+  for every pymodbus server class a subclass serves (TCP, UDP, RTU framers): the delay is put on each
+  connection's send as the connection first carries a request.
 - `refused_functions = {5, 6}`: those function codes are answered with ILLEGAL_FUNCTION (a device that
   accepts only FC15/FC16).
 - `set_half_open(True)`: TCP connections are accepted (and kept) but requests are never answered, as with
@@ -23,7 +27,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from functools import partial
-from typing import Self, cast
+from typing import Any, Self, cast
 
 from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusTcpServer
@@ -68,6 +72,7 @@ class SimServer:
         self.size = size
         self._exception: ExcCodes | None = None
         self.delay = 0.0  # seconds every client request is answered late
+        self.reply_delay = 0.0  # seconds every reply is held before it is sent (its transaction id kept)
         self.mute_units: set[int] = set()  # unit ids that never answer (a dead unit behind a gateway)
         self.refused_functions: frozenset[int] = frozenset()  # answered ILLEGAL_FUNCTION (e.g. {5, 6})
         self.requests = 0  # client requests seen (each table access of a request counts)
@@ -242,6 +247,8 @@ class SimServer:
         if self._internal:
             return None
         self.requests += 1
+        if self.reply_delay > 0:
+            self._delay_replies()
         if self.delay > 0 or unit in self.mute_units:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stopping.wait(), MUTE_FOR if unit in self.mute_units else self.delay)
@@ -256,6 +263,28 @@ class SimServer:
             # Queued now, handled after this request has written the table (nothing suspends in between).
             self._writes.put_nowait((unit, table, address, tuple(int(v) for v in values)))
         return None
+
+    def _delay_replies(self) -> None:
+        # Each connection's request handler (pymodbus's ServerRequestHandler; one per TCP connection, one
+        # for a UDP or serial server) gets a send that waits `reply_delay`, read when a reply goes out.
+        server = cast(Any, self._server)
+        for handler in list(getattr(server, "active_connections", {}).values()):
+            if getattr(handler, "_sim_delayed", False):
+                continue
+            send = handler.server_send
+
+            def delayed(pdu: object, addr: object, send: Any = send, handler: Any = handler) -> None:
+                def later() -> None:
+                    if handler.transport is not None:  # the connection may have closed meanwhile
+                        send(pdu, addr)
+
+                if self.reply_delay > 0:
+                    asyncio.get_running_loop().call_later(self.reply_delay, later)
+                else:
+                    send(pdu, addr)
+
+            handler.server_send = delayed
+            handler._sim_delayed = True
 
     async def _consume(self) -> None:
         while True:

@@ -1,0 +1,309 @@
+"""The MBAP master: Modbus TCP and Modbus UDP on our own PDU codec, over the TCP stream or UDP datagram edge.
+
+One connection (or connected socket) per bus, shared by every unit id behind it (a PLC, a gateway to RTU
+units). Framing is `gatewayd.codecs.mbap`, PDUs are `gatewayd.codecs.modbus_pdu`, the bytes go through
+`gatewayd.drivers.transport`.
+
+- One request on the wire at a time (one lock per connection; Modbus servers often serialise anyway).
+  Each carries the next transaction id; a reply is taken only when its id is the awaited one.
+- A reply with another id is a late reply to a request that timed out (or was cancelled): it is dropped
+  and counted (`late_replies`), and the connection stays. pymodbus's client cannot tell, so the driver
+  this one replaced had to reconnect after every timeout.
+- Deadlines: per request, `timeout=` or else the bus's. They are kept by one timer for the connection,
+  re-armed only when it fires before the awaited reply's deadline, so a request that is answered in time
+  (nearly all of them) costs no timer of its own.
+- Outcomes: an exception reply -> DeviceError(code); no reply in time -> DeviceTimeout; a reply with the
+  awaited id that does not answer the request (other unit, function, byte count, echo) -> FrameError; all
+  three leave the link up. Refused, unreachable, reset, closed by the peer (even between requests), a TCP
+  stream out of MBAP framing, or (UDP) the port unreachable -> TransportError, `connected` False until
+  `connect()` (the runtime's `BusLink` reconnects with backoff).
+- Over UDP a datagram that is not one MBAP frame is dropped as junk; so is one from another address
+  (`strays`). A lost datagram is a timeout. Unit 0 is an ordinary unit id on both (no broadcast).
+
+`stats` (`MbapStats`) is what `gatewayctl status` shows as the bus's traffic.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+
+from gatewayd.codecs.mbap import BadFrame, Splitter, decode_adu, encode_adu
+from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
+from gatewayd.codecs.modbus_pdu import (
+    READ_FUNCTION,
+    BadReply,
+    check_write,
+    describe_exception,
+    exception_code,
+    read_pdu,
+    read_values,
+    write_pdu,
+)
+from gatewayd.drivers.stats import BusStats
+from gatewayd.drivers.transport import DatagramEdge, StreamEdge, open_datagram, open_stream
+from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
+from gatewayd.model import ModbusTcpBus, ModbusUdpBus, Table
+
+__all__ = ["MbapDriver", "MbapStats"]
+
+Request = ReadRequest | WriteRequest
+
+
+@dataclass(slots=True)
+class MbapStats(BusStats):
+    """BusStats (`transactions` = requests sent) plus what only an MBAP link can tell."""
+
+    responses: int = 0  # replies taken as the answer to their request (exception replies included)
+    late_replies: int = 0  # replies with a transaction id no one awaits any more: dropped, link kept
+    bytes_in: int = 0
+    bytes_out: int = 0
+    strays: int = 0  # UDP datagrams from another address
+
+    def as_json(self, now: float | None = None) -> dict[str, object]:
+        """BusStats' counters and these, for `gatewayctl status`."""
+        out = BusStats.as_json(self, now)
+        out.update(requests=self.transactions, responses=self.responses, late_replies=self.late_replies,
+                   bytes_in=self.bytes_in, bytes_out=self.bytes_out, strays=self.strays)
+        return out
+
+
+class _Image(Mapping[tuple[Table, int], int]):
+    """A register image over the replies' values as read, without a dict entry per word.
+
+    Building a dict of a 100-register reply costs more than the whole request (every key hashes a Table
+    enum in Python); the decoders look up only the words their fields cover, so the lookup is done here.
+    """
+
+    __slots__ = ("_blocks",)
+
+    def __init__(self) -> None:
+        self._blocks: list[tuple[Table, int, tuple[int, ...]]] = []
+
+    def add(self, table: Table, start: int, values: tuple[int, ...]) -> None:
+        self._blocks.append((table, start, values))
+
+    def __getitem__(self, key: tuple[Table, int]) -> int:
+        table, address = key
+        for t, start, values in self._blocks:  # later blocks cannot overlap earlier ones in a read plan
+            if t is table and 0 <= address - start < len(values):
+                return values[address - start]
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[tuple[Table, int]]:
+        seen: set[tuple[Table, int]] = set()
+        for table, start, values in self._blocks:
+            for i in range(len(values)):
+                if (key := (table, start + i)) not in seen:
+                    seen.add(key)
+                    yield key
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+
+_WORDS: dict[int, struct.Struct] = {}  # register count -> the struct unpacking a read reply's data
+
+
+def _registers(request: ReadRequest, reply: bytes) -> tuple[int, ...]:
+    """The words of an FC 3/4 reply (checked as `modbus_pdu.read_values` checks it, unpacked in one call)."""
+    count = request.count
+    if len(reply) != 2 + 2 * count or reply[1] != 2 * count or reply[0] != READ_FUNCTION[request.table]:
+        return read_values(request, reply)  # raises BadReply with the reason
+    words = _WORDS.get(count)
+    if words is None:
+        words = _WORDS[count] = struct.Struct(f">{count}H")
+    values: tuple[int, ...] = words.unpack_from(reply, 2)
+    return values
+
+
+def _what(request: Request) -> str:
+    if isinstance(request, ReadRequest):
+        return f"read of {request.count} {request.table.value} at {request.address}"
+    return f"write of {len(request.values)} {request.table.value} at {request.address}"
+
+
+class MbapDriver:
+    """The master of one Modbus TCP server (`ModbusTcpBus`) or Modbus UDP server (`ModbusUdpBus`)."""
+
+    def __init__(self, bus: ModbusTcpBus | ModbusUdpBus) -> None:
+        self._bus = bus
+        self._udp = isinstance(bus, ModbusUdpBus)
+        self._where = f"{bus.name} ({bus.host}:{bus.port}{', UDP' if self._udp else ''})"
+        self.stats = MbapStats()
+        self._lock = asyncio.Lock()
+        self._edge: StreamEdge | DatagramEdge | None = None
+        self._splitter = Splitter()
+        self._tid = 0
+        # The request awaited: transaction id, unit, request, limit, its reply; and its deadline (loop time).
+        self._awaited: tuple[int, int, Request, float, asyncio.Future[bytes]] | None = None
+        self._deadline = 0.0
+        self._timer: asyncio.TimerHandle | None = None
+
+    @property
+    def bus(self) -> ModbusTcpBus | ModbusUdpBus:
+        return self._bus
+
+    @property
+    def connected(self) -> bool:
+        """Whether the connection (socket) is up now: False once the peer closed it or it failed."""
+        return self._edge is not None
+
+    async def connect(self) -> None:
+        """Open the connection (a no-op when up); TransportError when refused, unreachable or not up in time."""
+        async with self._lock:
+            if self._edge is not None:
+                return
+            bus = self._bus
+            opener = open_datagram if self._udp else open_stream
+            self._splitter.clear()
+            self._edge = await opener(bus.host, bus.port, bus.timeout, self, self._where)
+
+    async def close(self) -> None:
+        """Close the connection; a request in flight fails at once with TransportError."""
+        edge, self._edge = self._edge, None
+        if edge is not None:
+            edge.close()
+        self._fail(TransportError(f"{self._where}: connection closed"))
+
+    async def __aenter__(self) -> MbapDriver:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.close()
+
+    async def read(self, unit: int, plan: Sequence[ReadRequest], *, timeout: float | None = None) -> RegisterImage:
+        """Run every request of a read plan in order; the image holds each word or bit (0/1) read."""
+        image = _Image()
+        for request in plan:
+            reply = await self._call(unit, read_pdu(request), request, timeout)
+            try:
+                values = read_values(request, reply) if request.table.is_bits else _registers(request, reply)
+            except BadReply as exc:
+                raise self._bad(unit, request, exc) from None
+            image.add(request.table, request.address, values)
+        return image
+
+    async def write(self, unit: int, batch: Sequence[WriteRequest], *, timeout: float | None = None) -> None:
+        """Run every write request in order; stops at the first failure (earlier ones stay written)."""
+        for request in batch:
+            pdu = write_pdu(request)
+            reply = await self._call(unit, pdu, request, timeout)
+            try:
+                check_write(pdu, reply)
+            except BadReply as exc:
+                raise self._bad(unit, request, exc) from None
+
+    # -- one transaction ------------------------------------------------------------------------------------
+
+    async def _call(self, unit: int, pdu: bytes, request: Request, timeout: float | None) -> bytes:
+        reply = await self._transact(unit, pdu, request, self._bus.timeout if timeout is None else timeout)
+        code = exception_code(reply, pdu[0])
+        if code is not None:
+            self.stats.count(self.stats.exceptions, unit)
+            raise DeviceError(f"{self._where}: unit {unit} refused {_what(request)}: exception "
+                              f"{describe_exception(code)}", code=code)
+        return reply
+
+    async def _transact(self, unit: int, pdu: bytes, request: Request, limit: float) -> bytes:
+        async with self._lock:
+            edge = self._edge
+            if edge is None:
+                raise TransportError(f"{self._where}: not connected")
+            loop = asyncio.get_running_loop()
+            self._tid = tid = (self._tid + 1) & 0xFFFF
+            reply: asyncio.Future[bytes] = loop.create_future()
+            start = loop.time()
+            self._deadline = deadline = start + limit
+            timer = self._timer
+            if timer is None or timer.when() > deadline:
+                if timer is not None:
+                    timer.cancel()
+                self._timer = loop.call_at(deadline, self._expire)
+            self._awaited = (tid, unit, request, limit, reply)
+            adu = encode_adu(tid, unit, pdu)
+            stats = self.stats
+            stats.transactions += 1
+            stats.bytes_out += len(adu)
+            try:
+                edge.send(adu)
+                if edge.paused:
+                    await edge.drained()
+                return await reply
+            finally:
+                self._awaited = None
+                stats.busy += loop.time() - start
+
+    def _expire(self) -> None:
+        """The connection's timer: fail the awaited request if its deadline passed, else wait on for it."""
+        self._timer = None
+        awaited = self._awaited
+        if awaited is None or awaited[4].done():
+            return
+        loop = asyncio.get_running_loop()
+        if loop.time() < self._deadline:  # armed for an earlier request that was answered in time
+            self._timer = loop.call_at(self._deadline, self._expire)
+            return
+        _, unit, request, limit, reply = awaited
+        self.stats.count(self.stats.timeouts, unit)
+        reply.set_exception(DeviceTimeout(
+            f"{self._where}: unit {unit} did not answer {_what(request)} within {limit * 1000:.0f} ms"))
+
+    # -- the edge's receiver --------------------------------------------------------------------------------
+
+    def received(self, data: bytes) -> None:
+        """Bytes from the edge: a piece of the TCP stream, or one datagram."""
+        self.stats.bytes_in += len(data)
+        if self._udp:
+            try:
+                tid, unit, pdu = decode_adu(data)
+            except BadFrame:
+                self.stats.junk_bytes += len(data)
+                return
+            self._reply(tid, unit, pdu)
+            return
+        try:
+            frames = self._splitter.feed(data)
+        except BadFrame as exc:
+            self._drop(f"the stream lost its MBAP framing ({exc})")
+            return
+        for tid, unit, pdu in frames:
+            self._reply(tid, unit, pdu)
+
+    def lost(self, reason: str) -> None:
+        """The edge failed on its own (the peer closed or reset it, the port is unreachable)."""
+        self._edge = None
+        self._fail(TransportError(f"{self._where}: {reason}"))
+
+    def _reply(self, tid: int, unit: int, pdu: bytes) -> None:
+        awaited = self._awaited
+        if awaited is None or awaited[0] != tid or awaited[4].done():
+            self.stats.late_replies += 1
+            self.stats.junk_bytes += len(pdu) + 7
+            return
+        self.stats.responses += 1
+        if unit != awaited[1]:
+            self.stats.frame_errors += 1
+            awaited[4].set_exception(FrameError(
+                f"{self._where}: unit {awaited[1]} was answered by unit {unit} ({_what(awaited[2])})"))
+            return
+        awaited[4].set_result(pdu)
+
+    def _drop(self, reason: str) -> None:
+        edge, self._edge = self._edge, None
+        if edge is not None:
+            edge.close()
+        self._fail(TransportError(f"{self._where}: {reason}"))
+
+    def _fail(self, exc: TransportError) -> None:
+        awaited = self._awaited
+        if awaited is not None and not awaited[4].done():
+            awaited[4].set_exception(exc)
+
+    def _bad(self, unit: int, request: Request, exc: BadReply) -> FrameError:
+        self.stats.frame_errors += 1
+        return FrameError(f"{self._where}: unit {unit} answered {_what(request)} with a reply that does not "
+                          f"fit: {exc}")

@@ -1,0 +1,194 @@
+"""The byte edges under the Modbus framers: one TCP stream and one UDP datagram socket, as asyncio Protocols.
+
+A framer (the MBAP master, an RTU master over TCP) talks to an edge and nothing else:
+
+    edge = await open_stream(host, port, timeout, receiver, where)     # or open_datagram(...)
+    edge.send(frame)                  # never waits; only when `edge.paused`: `await edge.drained()`
+    ...                               # the edge calls receiver.received(bytes) as they arrive
+    edge.close()                      # ours: receiver.lost() is not called for it
+
+`receiver.lost(reason)` is called once, from the loop, when the link fails on its own: the peer closed
+the stream (end of file), it was reset, a write failed, or (UDP) the peer's port was unreachable. The
+edge is then `up` no more and `send()` raises TransportError. Nothing here knows a frame or a timeout.
+
+Why Protocols and not StreamReader/StreamWriter: a stream reader costs an extra buffer copy and a
+future per `read()`, and a `drain()` per write; here bytes go straight from the loop's read callback to
+the framer, and a write is one `transport.write()` (measured in docs/performance.md, "Modbus TCP per
+request"). Writes are not awaited: a request is a few bytes and the kernel's buffer takes them; only a
+buffer over the high-water mark (a peer that stopped reading) makes `paused` True, and a caller that
+keeps sending then waits in `drained()`.
+
+A serial-port edge (a descriptor on the loop) fits the same shape: `send`, `paused`/`drained`, `close`,
+`up`, and the same `Receiver`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from typing import Protocol, cast
+
+from gatewayd.errors import TransportError
+
+__all__ = ["HIGH_WATER", "DatagramEdge", "Receiver", "StreamEdge", "open_datagram", "open_stream"]
+
+HIGH_WATER = 64 * 1024  # bytes queued in user space before `paused` (a Modbus request is at most 260)
+
+
+class Receiver(Protocol):
+    """The framer on top of an edge; both methods are called on the loop and must not block."""
+
+    def received(self, data: bytes) -> None:
+        """Bytes (TCP: any split of the stream) or one datagram (UDP) arrived from the peer."""
+        ...
+
+    def lost(self, reason: str) -> None:
+        """The edge failed on its own (not after `close()`); it is down for good."""
+        ...
+
+
+class _Edge:
+    """What both edges share: the transport, write flow control, and one report of a loss."""
+
+    def __init__(self, receiver: Receiver, where: str) -> None:
+        self._receiver = receiver
+        self._where = where
+        self._transport: asyncio.BaseTransport | None = None
+        self._resumed: asyncio.Future[None] | None = None
+        self.paused = False  # the transport's buffer is over HIGH_WATER: `await drained()` before more
+
+    @property
+    def up(self) -> bool:
+        """Whether the edge can send now (False after a loss or `close()`)."""
+        return self._transport is not None
+
+    async def drained(self) -> None:
+        """Wait until the buffer fell below the low-water mark again (returns at once when not `paused`)."""
+        if not self.paused:
+            return
+        if self._resumed is None:
+            self._resumed = asyncio.get_running_loop().create_future()
+        await self._resumed
+
+    def close(self) -> None:
+        """Close the edge; the receiver hears nothing of it, a waiter in `drained()` gets TransportError."""
+        transport, self._transport = self._transport, None
+        self._wake(TransportError(f"{self._where}: closed"))
+        if transport is not None:
+            transport.close()
+
+    # -- asyncio's callbacks ------------------------------------------------------------------------------
+
+    def pause_writing(self) -> None:
+        self.paused = True
+
+    def resume_writing(self) -> None:
+        self.paused = False
+        self._wake(None)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._gone(f"connection lost: {exc}" if exc else "connection closed by the peer")
+
+    # -----------------------------------------------------------------------------------------------------
+
+    def _gone(self, reason: str) -> None:
+        if self._transport is None:  # closed by us, or already reported
+            return
+        transport, self._transport = self._transport, None
+        transport.close()
+        self._wake(TransportError(f"{self._where}: {reason}"))
+        self._receiver.lost(reason)
+
+    def _wake(self, exc: Exception | None) -> None:
+        resumed, self._resumed = self._resumed, None
+        if resumed is not None and not resumed.done():
+            if exc is None:
+                resumed.set_result(None)
+            else:
+                resumed.set_exception(exc)
+
+
+class StreamEdge(_Edge, asyncio.Protocol):
+    """A TCP connection; Nagle off, so a request goes out at once."""
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = transport
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        cast(asyncio.WriteTransport, transport).set_write_buffer_limits(high=HIGH_WATER)
+
+    def data_received(self, data: bytes) -> None:
+        self._receiver.received(data)
+
+    def eof_received(self) -> bool:
+        self._gone("connection closed by the peer (end of file)")
+        return False
+
+    def send(self, data: bytes) -> None:
+        """Queue bytes for the peer (written at once when the socket takes them); TransportError when down."""
+        transport = self._transport
+        if transport is None:
+            raise TransportError(f"{self._where}: not connected")
+        cast(asyncio.WriteTransport, transport).write(data)
+
+
+class DatagramEdge(_Edge, asyncio.DatagramProtocol):
+    """A UDP socket connected to the peer: datagrams from any other address are dropped and counted."""
+
+    def __init__(self, receiver: Receiver, where: str) -> None:
+        super().__init__(receiver, where)
+        self._peer: tuple[object, ...] = ()
+        self.strays = 0  # datagrams from another address than the peer's
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = transport
+        peer = transport.get_extra_info("peername")
+        self._peer = tuple(peer[:2]) if peer else ()
+
+    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        if addr[:2] != self._peer:  # the kernel filters for a connected socket: a second line of defence
+            self.strays += 1
+            return
+        self._receiver.received(data)
+
+    def error_received(self, exc: Exception) -> None:
+        # On a connected UDP socket the kernel reports an ICMP error (port unreachable) here.
+        self._gone(f"socket error: {exc}")
+
+    def send(self, data: bytes) -> None:
+        """Send one datagram to the peer; TransportError when the socket is down."""
+        transport = self._transport
+        if transport is None:
+            raise TransportError(f"{self._where}: not connected")
+        cast(asyncio.DatagramTransport, transport).sendto(data)
+
+
+async def open_stream(host: str, port: int, timeout: float, receiver: Receiver, where: str) -> StreamEdge:
+    """A TCP connection to `host:port`, up within `timeout`; TransportError when refused, unreachable or late."""
+    edge = StreamEdge(receiver, where)
+    loop = asyncio.get_running_loop()
+    try:
+        async with asyncio.timeout(timeout):
+            await loop.create_connection(lambda: edge, host, port)
+    except TimeoutError:
+        edge.close()
+        raise TransportError(f"{where}: no connection within {timeout * 1000:.0f} ms") from None
+    except OSError as exc:
+        raise TransportError(f"{where}: cannot connect: {exc.strerror or exc}") from None
+    return edge
+
+
+async def open_datagram(host: str, port: int, timeout: float, receiver: Receiver, where: str) -> DatagramEdge:
+    """A UDP socket connected to `host:port` (the name resolved within `timeout`); TransportError otherwise."""
+    edge = DatagramEdge(receiver, where)
+    loop = asyncio.get_running_loop()
+    try:
+        async with asyncio.timeout(timeout):
+            await loop.create_datagram_endpoint(lambda: edge, remote_addr=(host, port))
+    except TimeoutError:
+        edge.close()
+        raise TransportError(f"{where}: no socket within {timeout * 1000:.0f} ms") from None
+    except OSError as exc:
+        raise TransportError(f"{where}: cannot open the socket: {exc.strerror or exc}") from None
+    return edge
