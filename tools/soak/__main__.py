@@ -38,6 +38,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     span.add_argument("--seconds", type=float)
     parser.add_argument("--out", type=Path, help="write the JSON summary here")
     parser.add_argument("--map", type=Path, help="run this map as it is (default: a private copy of the demo map)")
+    parser.add_argument("--daemon-arg", action="append", default=[], metavar="ARG",
+                        help="add ARG to gatewayd's command line (repeatable), e.g. --daemon-arg=--loop=asyncio")
     parser.add_argument("--rate", type=float, default=5.0, help="commands per second (default 5)")
     parser.add_argument("--verify-every", type=int, default=10, help="read every Nth APPLIED value back")
     parser.add_argument("--fault-every", type=float, default=20.0, help="s between faults (0: none)")
@@ -77,7 +79,7 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
     """The whole run: the stack up, the measurements for `args.duration` s, everything down; the summary."""
     started_wall = time.time()
     with tempfile.TemporaryDirectory(prefix="gatewayd-soak-") as tmp:
-        async with stack(Path(tmp), args.map) as s:
+        async with stack(Path(tmp), args.map, args.daemon_arg) as s:
             print(f"soak running: gatewayd pid {s.daemon.pid}, map {s.map_path}, for {args.duration:g} s",
                   flush=True)
             stop = asyncio.Event()
@@ -130,6 +132,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("soak interrupted: processes stopped, segments removed", file=sys.stderr)
         return 130
+    except RuntimeError as exc:  # the stack did not come up: nothing was measured
+        print(f"soak could not start: {exc}", file=sys.stderr)
+        return 2
     print(report.table(summary))
     if args.out is not None:
         args.out.write_text(json.dumps(summary, indent=2) + "\n")

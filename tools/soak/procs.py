@@ -14,7 +14,7 @@ import contextlib
 import os
 import subprocess
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,8 +81,9 @@ def _clean(map_path: Path) -> None:
 
 
 @contextlib.asynccontextmanager
-async def stack(run: Path, map_arg: Path | None) -> AsyncIterator[Stack]:
-    """The simulators and gatewayd, up and every device GOOD; on leaving, all stopped and the segments gone."""
+async def stack(run: Path, map_arg: Path | None, daemon_args: Sequence[str] = ()) -> AsyncIterator[Stack]:
+    """The simulators and gatewayd (`daemon_args` added to its command line), up and every device GOOD; on
+    leaving, all stopped and the segments gone."""
     procs: list[asyncio.subprocess.Process] = []
     drains: list[asyncio.Task[None]] = []
     map_path = map_arg
@@ -125,10 +126,13 @@ async def stack(run: Path, map_arg: Path | None) -> AsyncIterator[Stack]:
         socket = str(run / "control.sock")
         env = {**python_env(), "STATE_DIRECTORY": str(run)}
         daemon = await _spawn(run, "gatewayd", "-m", "gatewayd.runtime.daemon", "--config", str(map_path),
-                              "--control-socket", socket, "--log", "json", env=env)
+                              "--control-socket", socket, "--log", "json", *daemon_args, env=env)
         procs.append(daemon)
         out = Stack(config, map_path, socket, daemon, run / "gatewayd.log", run)
-        await until(lambda: _all_good(out), START_TIMEOUT, "every device of the map GOOD")
+        try:
+            await until(lambda: _all_good(out), START_TIMEOUT, "every device of the map GOOD")
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc}: {await _not_good(out)}") from None
         yield out
     finally:
         for proc in reversed(procs):  # the daemon first: it writes the safe values while the devices still answer
@@ -147,6 +151,16 @@ async def _all_good(s: Stack) -> bool:
         raise RuntimeError(f"gatewayd exited {s.daemon.returncode}:\n{tail(s.log)}")
     devices = (await request(s.socket, "status"))["status"]["devices"]
     return all(d["state"] == "GOOD" for d in devices.values())
+
+
+async def _not_good(s: Stack) -> str:
+    """The devices that are not GOOD, with their state and poll count (why a start timed out)."""
+    try:
+        devices = (await request(s.socket, "status"))["status"]["devices"]
+    except (OSError, KeyError, ValueError, TimeoutError) as exc:
+        return f"no status ({exc!r}); gatewayd log:\n{tail(s.log)}"
+    return ", ".join(f"{n} {d['state']} after {d['polls']} polls (last error {d['last_error']})"
+                     for n, d in devices.items() if d["state"] != "GOOD")
 
 
 def _rmdir_links(config: Config) -> None:
