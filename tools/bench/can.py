@@ -18,17 +18,30 @@ A saturated 1 Mbit/s bus carries about 7,400 8-byte frames a second. Each repeti
    CiA 402 TPDO of position and velocity actual), and gatewayd's precompiled PDO layout (gatewayd/codecs/pdo.py)
    on that TPDO.
 
-The virtual bus stands in for socketcan: python-can delivers its frames through a queue and a reader thread,
-where socketcan has a descriptor the loop reads itself (cheaper). Run: `python -m tools.bench --only can`.
+Each gatewayd run is made twice, on two transports: the `virtual` bus (python-can's queue and reader thread;
+it stands in for socketcan, whose descriptor the loop would read itself) and **slcan on a pty**, the path a
+real USB adapter takes: a sender thread writes the frames as slcan ASCII lines into the pty's master end, one
+`os.write` per frame, and gatewayd's CAN link reads the slave end (canio's own slcan reader).
+
+Pairing is by content, never by position: each frame carries its sequence number (ChargerStatus'
+OutputVoltage raw value, the other bytes random), so every publish names the last frame it carries. The frames
+of one wake-up are folded into one publish (canio.BatchSink): a frame is delivered by the first publish that
+carries it or a later frame of the stream, and its latency is that publish's time minus its own send time.
+Lost = frames sent that no publish covered, or that the link did not count in (whichever is more).
+Run: `python -m tools.bench --only can`.
 """
 
 from __future__ import annotations
 
+import array
 import asyncio
 import contextlib
+import os
 import random
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -39,7 +52,7 @@ from typing import Any
 
 import can
 
-from gatewayd.codecs import pdo
+from gatewayd.codecs import pdo, slcan
 from gatewayd.codecs.dbc import compile_message
 from gatewayd.config import load
 from gatewayd.drivers.can_dbc import DbcBus
@@ -57,7 +70,7 @@ P99_TARGET_MS = 2.0
 
 MAP = """\
 buses:
-  bench: {{kind: can, interface: virtual, channel: {channel}}}
+  bench: {{kind: can, interface: {interface}, channel: {channel}, bitrate: 1000000}}
 devices:
   charger:
     bus: bench
@@ -91,12 +104,35 @@ class Run:
     cpu_share: float
     p50_ms: float
     p99_ms: float
+    publishes: int = 0
+    coalesced: int = 0
 
 
-def payloads(count: int, seed: int = 1) -> list[bytes]:
-    """Random ChargerStatus payloads (every bit pattern decodes: no multiplexer)."""
+def payloads(count: int, seed: int = 1, first: int = 0) -> list[bytes]:
+    """ChargerStatus payloads carrying their sequence number (`first` + n, 16 bits) in OutputVoltage's raw
+    value, the other bytes random (every bit pattern decodes: no multiplexer)."""
     rng = random.Random(seed)
-    return [rng.randbytes(8) for _ in range(count)]
+    return [((first + n) & 0xFFFF).to_bytes(2, "little") + rng.randbytes(6) for n in range(count)]
+
+
+def seq_of(published: dict[str, object]) -> int | None:
+    """The sequence number a published ChargerStatus sample carries (OutputVoltage, 0.1 V a step)."""
+    volts = published.get("OutputVoltage")
+    return round(volts * 10) if isinstance(volts, float) else None
+
+
+def paired(sent_ns: list[int], seqs: list[int | None], at_ns: list[int], first: int = 0) -> list[float]:
+    """Latencies (ms) of every frame delivered: frame k (sequence `first` + k) is delivered by the first publish
+    carrying it or a later frame; a publish carrying nothing of the run (a quality change) delivers nothing."""
+    out: list[float] = []
+    done = 0  # frames [0, done) are delivered
+    for seq, at in zip(seqs, at_ns, strict=True):
+        if seq is None or not 0 <= seq - first < len(sent_ns):
+            continue
+        upto = seq - first + 1
+        out.extend((at - sent_ns[k]) / 1e6 for k in range(done, upto))
+        done = max(done, upto)
+    return out
 
 
 class Sender(threading.Thread):
@@ -128,36 +164,149 @@ class Sender(threading.Thread):
             due += step
         self.cpu_ns = time.thread_time_ns() - cpu0
 
+    def prepare(self) -> None:
+        """Nothing to do before the window (a thread starts at once)."""
+
     def close(self) -> None:
         self.bus.shutdown()
 
 
+class SlcanSender:
+    """The same pacing as `Sender`, in a process of its own (as an adapter is a device of its own: its CPU and
+    GIL are not gatewayd's), the frames written as slcan lines into a pty's master end, one `os.write` each.
+    `start`/`join` as a thread; `sent_ns` (CLOCK_MONOTONIC, shared by processes) once joined."""
+
+    def __init__(self, master: int, frame_id: int, count: int, seed: int, first: int, burst: int = 1) -> None:
+        self.args = [str(a) for a in (master, frame_id, count, seed, first, RATE, burst)]
+        self.master = master
+        self.sent_ns: list[int] = []
+        self.cpu_ns = 0  # not in this process
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    def prepare(self) -> None:
+        """Start the process and wait until it is ready to send (outside the measured window)."""
+        self._proc = subprocess.Popen([sys.executable, "-m", "tools.bench.can", "--slcan-sender", *self.args],
+                                      cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      pass_fds=[self.master])
+        assert self._proc.stdout is not None
+        if self._proc.stdout.read(1) != b"R":
+            raise RuntimeError("the slcan sender process did not start")
+
+    def start(self) -> None:
+        """Go."""
+        assert self._proc is not None and self._proc.stdin is not None
+        self._proc.stdin.write(b"G")
+        self._proc.stdin.close()
+
+    def join(self) -> None:
+        assert self._proc is not None and self._proc.stdout is not None
+        out = self._proc.stdout.read()
+        self._proc.wait(timeout=120)
+        self.sent_ns = list(array.array("q", out))
+
+    def close(self) -> None:
+        """The process has exited once joined."""
+
+
+def slcan_sender_main(args: list[str]) -> int:
+    """The sender process: pace the frames into the fd, then write their send times (int64s) to stdout."""
+    master, frame_id, count, seed, first = (int(a) for a in args[:5])
+    rate, burst = float(args[5]), int(args[6])
+    lines = [slcan.encode(frame_id, payload) for payload in payloads(count, seed, first)]
+    sent = array.array("q")
+    write, now = os.write, time.monotonic_ns
+    sys.stdout.buffer.write(b"R")
+    sys.stdout.buffer.flush()
+    sys.stdin.buffer.read(1)
+    due = time.perf_counter()
+    step = burst / rate
+    for at in range(0, len(lines), burst):
+        wait = due - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        for line in lines[at : at + burst]:
+            write(master, line)  # blocking: a full pty makes the sender wait, never drops
+            sent.append(now())
+        due += step
+    sys.stdout.buffer.write(sent.tobytes())
+    return 0
+
+
+class Pty:
+    """A pty pair standing in for a USB slcan adapter: gatewayd opens `path` (the slave end); the master end is
+    the adapter. The master's input (gatewayd's set-up commands) is drained on the loop."""
+
+    def __init__(self) -> None:
+        self.master, self._slave = os.openpty()
+        self.path = os.ttyname(self._slave)
+        os.set_blocking(self.master, True)
+
+    def start(self) -> None:
+        asyncio.get_running_loop().add_reader(self.master, self._drain)
+
+    def _drain(self) -> None:
+        with contextlib.suppress(OSError):
+            os.read(self.master, 4096)
+
+    def close(self) -> None:
+        with contextlib.suppress(RuntimeError, ValueError):
+            asyncio.get_running_loop().remove_reader(self.master)
+        for fd in (self.master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def sender_for(transport: str, channel: str | int, frame_id: int, count: int, seed: int = 1, first: int = 0,
+               burst: int = 1, make: Callable[[int, int, int], list[bytes]] | None = None) -> Sender | SlcanSender:
+    """The paced sender of a transport: a python-can virtual bus (channel name) or a pty master (fd); the
+    payloads `make(count, seed, first)` (ChargerStatus `payloads` by default; a sender process makes its own)."""
+    if transport == "slcan":
+        assert isinstance(channel, int)
+        return SlcanSender(channel, frame_id, count, seed, first, burst)
+    assert isinstance(channel, str)
+    return Sender(channel, frame_id, (make or payloads)(count, seed, first), RATE, burst)
+
+
 BURST = 74  # frames per burst: 10 ms of a saturated bus
+TRANSPORTS = ("virtual", "slcan")
+SETUPS = {"virtual": "virtual bus in-process", "slcan": "slcan lines into a pty, canio's slcan reader"}
 
 
-async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False) -> Run:
-    """The real runtime on a virtual channel, frames paced one by one or in bursts; see the module docstring.
+WARM = 60_000  # the warm-up frames' first sequence number (a run's are 0 .. frames - 1)
+
+
+async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False, transport: str = "virtual"
+                       ) -> Run:
+    """The real runtime on a virtual channel or an slcan pty, frames paced one by one or in bursts; see the
+    module docstring.
 
     `hot`: no sender; frames are handed to canio's `deliver` on the loop itself, back to back (the part of
     the path that is gatewayd's own: dispatch, decode, publish, pack, shm)."""
     sfx = suffix()
     segment_name = f"can_{sfx}"
-    channel = f"bench_can_{sfx}"
+    pty = Pty() if transport == "slcan" else None
+    channel: str | int = pty.master if pty is not None else f"bench_can_{sfx}"
     shutil.copy(DBC, tmp / "charger.dbc")
     path = tmp / f"{sfx}.yaml"
-    path.write_text(MAP.format(channel=channel, segment=segment_name))
+    path.write_text(MAP.format(interface=transport, channel=pty.path if pty else channel, segment=segment_name))
     config = load(path)
     published: list[int] = []
-    last_seq = [0]
+    contents: list[bytes] = []  # the segment's bytes at each publish: decoded after the run, paired by content
+    layouts: list[Any] = []
 
     def observe(segment: ShmSegment) -> None:
-        # Publishes only (the sequence advanced): a quality change also calls the observer, and would shift the
-        # pairing of publishes with sends below by one.
-        if segment.name == segment_name and segment.seq != last_seq[0]:
-            last_seq[0] = segment.seq
+        if segment.name == segment_name and (not contents or segment.data is not contents[-1]):
             published.append(time.monotonic_ns())
+            contents.append(segment.data)
+            if not layouts:
+                layouts.append(segment.layout)
+
+    def seqs() -> list[int | None]:
+        return [seq_of(layouts[0].unpack(data)) for data in contents] if layouts else []
 
     buses: list[DbcBus] = []
+    if pty is not None:
+        pty.start()
     gateway = Gateway(config, sample_bus_factory=lambda bus: _made(buses, bus), observer=observe)
     await gateway.start()
     frame_id = compile_message(_message("ChargerStatus")).frame_id
@@ -165,35 +314,61 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
         await until(_started(gateway), 10.0, "the DBC device to start")
         if hot:
             return _hot_path(buses[0], frame_id, plan, published)
-        warm = Sender(channel, frame_id, payloads(200, seed=2), RATE)
+        warm = sender_for(transport, channel, frame_id, 200, seed=2, first=WARM)
+        await asyncio.to_thread(warm.prepare)
         warm.start()
         await asyncio.to_thread(warm.join)
         warm.close()
-        await until(_at_least(published, 200), 10.0, "the warm-up frames")
+        await until(_carries(contents, layouts, WARM + 199), 10.0, "the warm-up frames")
         published.clear()
-        sender = Sender(channel, frame_id, payloads(plan.frames), RATE, burst)
+        contents.clear()
+        link = buses[0].link
+        in0, folded0 = link.frames_in, link.coalesced
+        sender = sender_for(transport, channel, frame_id, plan.frames, burst=burst)
+        await asyncio.to_thread(sender.prepare)
         cpu0 = time.process_time_ns()
         wall0 = time.perf_counter()
         sender.start()
         await asyncio.to_thread(sender.join)
         with contextlib.suppress(RuntimeError):  # what never arrived is counted as lost below
-            await until(_at_least(published, plan.frames), 5.0, "every frame in the segment")
+            await until(_carries(contents, layouts, plan.frames - 1), 5.0, "every frame in the segment")
         wall = time.perf_counter() - wall0
         cpu = time.process_time_ns() - cpu0 - sender.cpu_ns
         sender.close()
-        lost = plan.frames - len(published)
-        latencies = sorted((p - s) / 1e6 for p, s in zip(published, sender.sent_ns, strict=False))
-        return Run(
-            rate=len(published) / (max(published) - min(sender.sent_ns)) * 1e9 if published else 0.0,
-            lost=lost,
-            cpu_us=cpu / 1e3 / max(1, len(published)),
-            cpu_share=cpu / 1e9 / wall,
-            p50_ms=statistics.median(latencies) if latencies else float("nan"),
-            p99_ms=latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))] if latencies else float("nan"),
-        )
+        return summarize(plan.frames, sender.sent_ns, published, seqs(), cpu, wall, link.frames_in - in0,
+                         link.coalesced - folded0)
     finally:
         await gateway.stop()
         unlink(segment_name)
+        if pty is not None:
+            pty.close()
+
+
+def summarize(frames: int, sent_ns: list[int], published: list[int], seqs: list[int | None], cpu: int,
+              wall: float, counted_in: int, coalesced: int) -> Run:
+    """One repetition's figures from the publishes paired by content (see `paired`)."""
+    latencies = sorted(paired(sent_ns, seqs, published))
+    delivered = min(len(latencies), counted_in)
+    return Run(
+        rate=delivered / (max(published) - min(sent_ns)) * 1e9 if published and sent_ns else 0.0,
+        lost=frames - delivered,
+        cpu_us=cpu / 1e3 / max(1, delivered),
+        cpu_share=cpu / 1e9 / wall,
+        p50_ms=statistics.median(latencies) if latencies else float("nan"),
+        p99_ms=latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))] if latencies else float("nan"),
+        publishes=len(published),
+        coalesced=coalesced,
+    )
+
+
+def _carries(contents: list[bytes], layouts: list[Any], seq: int) -> Callable[[], Any]:
+    """An `until` condition: the segment's last publishes carry the frame of sequence `seq` or a later one."""
+
+    async def check() -> bool:
+        tail = [seq_of(layouts[0].unpack(data)) for data in contents[-3:]] if layouts else []
+        return any(s is not None and s >= seq for s in tail)
+
+    return check
 
 
 def _made(buses: list[DbcBus], bus: Bus) -> DbcBus:
@@ -301,14 +476,15 @@ def decode_costs(plan: Plan) -> dict[str, float]:
 
 
 def rate_figures(bench: str, what: str, setup: str, paced: list[Run], bursts: list[Run],
-                 bare: tuple[Stat, list[float]] | None = None) -> list[Figure]:
+                 bare: tuple[Stat, list[float]] | None = None, transport: str = "virtual") -> list[Figure]:
     """The throughput, CPU and latency figures of the paced and the burst runs (DBC frames or TPDOs); with
     `bare` (its Stat and per-repetition values), CPU per frame as a ratio to the bare python-can loop."""
     per_frame = 1e6 * CPU_TARGET / RATE
     unit = "frame" if what == "frames" else what.rstrip("s")
     figs: list[Figure] = []
-    for label, runs in (("paced", paced), ("10 ms bursts", bursts)):
+    for label, runs in ((f"{transport} paced", paced), (f"{transport} 10 ms bursts", bursts)):
         lost = sum(r.lost for r in runs)
+        folded = f"{sum(r.publishes for r in runs)} publishes, {sum(r.coalesced for r in runs)} coalesced"
         rate = Stat.of([r.rate for r in runs])
         cpu_us = Stat.of([r.cpu_us for r in runs])
         share = Stat.of([100 * r.cpu_share for r in runs])
@@ -318,7 +494,7 @@ def rate_figures(bench: str, what: str, setup: str, paced: list[Run], bursts: li
             baseline, ratio = bare[0], Stat.of([r.cpu_us / b for r, b in zip(runs, bare[1], strict=True)])
         figs += [
             Figure(bench, f"{label}: {what} into the segment", "frames/s", rate, target=f">= {RATE:.0f}, none lost",
-                   met=rate.median >= RATE * 0.98 and lost == 0, note=f"{lost} lost; {setup}"),
+                   met=rate.median >= RATE * 0.98 and lost == 0, note=f"{lost} lost, {folded}; {setup}"),
             Figure(bench, f"{label}: CPU per {unit} (all-in)", "µs", cpu_us, baseline,
                    "bare python-can recv loop" if bare is not None else "", ratio, f"<= {per_frame:.0f} µs",
                    cpu_us.median <= per_frame),
@@ -327,7 +503,7 @@ def rate_figures(bench: str, what: str, setup: str, paced: list[Run], bursts: li
             Figure(bench, f"{label}: latency p50", "ms", Stat.of([r.p50_ms for r in runs]),
                    note="bus.send returned -> shm published"),
             Figure(bench, f"{label}: latency p99", "ms", p99, target=f"< {P99_TARGET_MS:g} ms",
-                   met=p99.median < P99_TARGET_MS),
+                   met=p99.median < P99_TARGET_MS, note="per frame delivered, paired by content"),
         ]
     return figs
 
@@ -335,20 +511,24 @@ def rate_figures(bench: str, what: str, setup: str, paced: list[Run], bursts: li
 async def run(quick: bool) -> list[Figure]:
     """Repetitions of the gatewayd path (paced, bursts, hot path) and the bare loop, interleaved; decoders."""
     plan = QUICK if quick else FULL
-    paced: list[Run] = []
-    bursts: list[Run] = []
+    runs: dict[tuple[str, int], list[Run]] = {}
     hot: list[Run] = []
     bare: list[float] = []
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-can-") as tmp:
         for _ in range(plan.reps):
-            paced.append(await gatewayd_run(plan, Path(tmp)))
-            bursts.append(await gatewayd_run(plan, Path(tmp), burst=BURST))
+            for transport in TRANSPORTS:
+                for burst in (1, BURST):
+                    runs.setdefault((transport, burst), []).append(
+                        await gatewayd_run(plan, Path(tmp), burst=burst, transport=transport))
             hot.append(await gatewayd_run(plan, Path(tmp), hot=True))
             bare.append(await asyncio.to_thread(bare_run, plan))
     costs = await asyncio.to_thread(decode_costs, plan)
     bare_stat = Stat.of(bare)
-    setup = f"virtual bus in-process, {plan.frames} frames x {plan.reps}, ChargerStatus 8 B / 7 signals"
-    figs = rate_figures("can", "frames", setup, paced, bursts, (bare_stat, bare))
+    figs: list[Figure] = []
+    for transport in TRANSPORTS:
+        setup = f"{SETUPS[transport]}, {plan.frames} frames x {plan.reps}, ChargerStatus 8 B / 7 signals"
+        figs += rate_figures("can", "frames", setup, runs[transport, 1], runs[transport, BURST],
+                             (bare_stat, bare) if transport == "virtual" else None, transport)
     figs.append(Figure("can", "hot path: deliver -> segment", "µs/frame", Stat.of([r.cpu_us for r in hot]),
                        note=f"{sum(r.lost for r in hot)} lost; dispatch, decode, publish, pack, shm; on the loop"))
     figs.append(Figure("can", "bare python-can recv loop", "µs/frame", bare_stat, note="thread CPU, same pacing"))
@@ -359,7 +539,11 @@ async def run(quick: bool) -> list[Figure]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m tools.bench.can [--quick]`: this benchmark alone, as a table."""
+    """`python -m tools.bench.can [--quick]`: this benchmark alone, as a table (`--slcan-sender ...`: the
+    sender process of the slcan runs)."""
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["--slcan-sender"]:
+        return slcan_sender_main(args[1:])
     return standalone(run, argv)
 
 
