@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 DEMO_SECONDS ?= 0
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: demo test lint typecheck unit deps venv bench install clean-demo
+.PHONY: demo test lint typecheck unit unit-asyncio deps venv bench install clean-demo
 
 # A venv with the package and its test extras; rebuilt when pyproject.toml changes.
 $(BIN)/.installed: pyproject.toml
@@ -38,9 +38,22 @@ $(ZENOH_OLD_VENV)/.installed:
 	  $(ZENOH_OLD_VENV)/bin/pip install -q 'eclipse-zenoh==$(OLD_ZENOH)' && touch $@ || \
 	  echo "make: eclipse-zenoh $(OLD_ZENOH) did not install; the cross-version test will skip" >&2
 
+# The whole suite runs once with every daemon on the default loop (--loop auto: uvloop, a dependency on Linux);
+# the files whose tests start the daemon through tests/rig.py run a second time on asyncio's loop
+# (GATEWAYD_TEST_LOOP, passed as --loop): pty readers, signals, to_thread, the CAN and zenoh threads.
+DAEMON_TESTS := tests/test_daemon.py tests/test_rtu_daemon.py tests/test_bms_daemon.py tests/test_canopen_daemon.py \
+	tests/test_dbc_daemon.py tests/test_zenoh_daemon.py tests/test_profiles_e2e.py tests/test_results.py \
+	tests/test_hostile_shm.py tests/test_reload.py
+ASYNCIO_PASS = GATEWAYD_TEST_LOOP=asyncio $(BIN)/pytest -q $(DAEMON_TESTS)
+
 unit: venv deps $(ZENOH_OLD_VENV)/.installed
 	GATEWAYD_OLD_ZENOH_PYTHON=$$(test -f $(ZENOH_OLD_VENV)/.installed && echo $(CURDIR)/$(ZENOH_OLD_VENV)/bin/python) \
 	  $(BIN)/pytest -q
+	$(ASYNCIO_PASS)
+
+# The daemon-level tests on asyncio's loop alone (what `make unit` runs after the whole suite).
+unit-asyncio: venv deps
+	$(ASYNCIO_PASS)
 
 test: lint typecheck unit
 

@@ -86,9 +86,10 @@ async def test_loop_asked_for_runs_reloads_and_stops(tmp_path, plc, monkeypatch,
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.skipif(not HAVE_UVLOOP, reason="uvloop is not installed")
+@pytest.mark.skipif(sys.platform != "linux", reason="uvloop is a dependency on Linux only")
 async def test_auto_takes_uvloop_when_installed(tmp_path, plc, monkeypatch) -> None:
-    """--loop auto (the default) runs uvloop where it imports."""
+    """--loop auto (the default) runs uvloop, which pyproject.toml installs on Linux: the suite's default loop."""
+    assert HAVE_UVLOOP, "uvloop is a dependency on Linux: `make venv` should have installed it"
     monkeypatch.setenv("GATEWAYD_TEST_LOOP", "auto")
     async with Rig(tmp_path, MAP, plc=plc.port) as rig:
         assert (await rig.status())["loop"] == "uvloop"
