@@ -23,6 +23,7 @@ from gatewayd.config.busload import (
 )
 from gatewayd.config.durations import parse_duration
 from gatewayd.config.parse import parse_map
+from gatewayd.config.profiles import shipped_shown
 from gatewayd.errors import ConfigError, Problem
 from gatewayd.model import (
     Config,
@@ -45,8 +46,9 @@ RTU_LINE = "  rs485: {kind: modbus_rtu, device: /dev/ttyS4, baudrate: 115200, pa
 
 
 def expected(path: Path) -> list[str]:
-    """The `# expect: ` lines of a map file."""
-    return [line[len("# expect: ") :] for line in path.read_text().splitlines() if line.startswith("# expect: ")]
+    """The `# expect: ` lines of a map file; a shipped profile's path as shown from the map's folder."""
+    lines = [line[len("# expect: ") :] for line in path.read_text().splitlines() if line.startswith("# expect: ")]
+    return [line.replace("gatewayd/profiles/", f"{shipped_shown(path.parent)}/") for line in lines]
 
 
 def shown(path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Config | None, list[str]]:

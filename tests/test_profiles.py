@@ -20,7 +20,7 @@ from gatewayd.config import load, loads, validate
 from gatewayd.config.expand import PROFILE_DEVICE_KEYS, PROFILE_KEYS
 from gatewayd.config.params import PARAM_KEYS, PARAM_TYPES
 from gatewayd.config.parse import parse_map
-from gatewayd.config.profiles import Folder, ProfileLibrary, shipped_folder
+from gatewayd.config.profiles import Folder, ProfileLibrary, shipped_folder, shipped_shown
 from gatewayd.ctl.main import main
 from gatewayd.errors import ConfigError
 from gatewayd.model import (
@@ -54,7 +54,14 @@ def expected(path: Path) -> list[str]:
     """The `# expect: ` lines of a map, then the lines of its NAME.expect file."""
     lines = [line[len("# expect: ") :] for line in path.read_text().splitlines() if line.startswith("# expect: ")]
     sidecar = path.with_suffix(".expect")
-    return lines + ([line for line in sidecar.read_text().splitlines() if line] if sidecar.exists() else [])
+    lines += [line for line in sidecar.read_text().splitlines() if line] if sidecar.exists() else []
+    return [shipped_from(path.parent, line) for line in lines]
+
+
+def shipped_from(cwd: Path, line: str) -> str:
+    """An expectation written with the checkout's `gatewayd/profiles/`, as shown from `cwd`: a path that opens
+    from there (absolute, as the maps' folders are not above the package)."""
+    return line.replace("gatewayd/profiles/", f"{shipped_shown(cwd)}/")
 
 
 def validated(path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Config | None, list[str]]:
@@ -268,6 +275,9 @@ def test_gatewayctl_profiles_lists_files_parameters_segments_and_shadowing(
     monkeypatch.chdir(MAPS)
     assert main(["profiles", "shadow/shadow.yaml"]) == 0
     out = capsys.readouterr().out
+    shipped = shipped_shown()
+    assert not shipped.startswith("gatewayd/") and (Path(shipped) / "conveyor_plc_modbus.yaml").is_file()
+    out = out.replace(f"{shipped}/", "gatewayd/profiles/")
     assert (
         "conveyor_plc_modbus  shadow/profiles.d/conveyor_plc_modbus.yaml  "
         "(shadows the shipped gatewayd/profiles/conveyor_plc_modbus.yaml)\n"

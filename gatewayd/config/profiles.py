@@ -1,8 +1,9 @@
 """Where device profiles come from: shipped in `gatewayd/profiles/`, or the user's in `profiles.d/` by the map.
 
 A profile is a file `NAME.yaml`; its name is the file's stem. A user profile shadows a shipped one of the same
-name. Messages name a shipped profile `gatewayd/profiles/NAME.yaml` (relative to the installed package's
-parent, so the same on every machine) and a user profile by the map's path as given plus `profiles.d/NAME.yaml`.
+name. Messages name a shipped profile by a path that opens from where the command runs: relative to the working
+directory when the package is below it (`gatewayd/profiles/NAME.yaml` in a checkout), else absolute (an installed
+package); a user profile by the map's path as given plus `profiles.d/NAME.yaml`.
 This module reads files; what a profile means is `gatewayd.config.expand`.
 """
 
@@ -18,7 +19,6 @@ from gatewayd.config.yamlmarks import Node, compose
 from gatewayd.errors import Problem
 
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "profiles"
-SHIPPED_SHOWN = "gatewayd/profiles"
 USER_DIR = "profiles.d"
 SUFFIX = ".yaml"
 
@@ -99,8 +99,18 @@ class ProfileLibrary:
 
 
 def shipped_folder() -> Folder:
-    """The profiles that ship in the package."""
-    return Folder(SHIPPED_DIR, SHIPPED_SHOWN, True)
+    """The profiles that ship in the package, named by a path that opens from the working directory."""
+    return Folder(SHIPPED_DIR, shipped_shown(), True)
+
+
+def shipped_shown(cwd: Path | None = None) -> str:
+    """The shipped folder as messages name it: relative to `cwd` (default: the working directory) when it is
+    below it, else absolute, so a technician can open the file a warning names."""
+    try:
+        base = (cwd or Path.cwd()).resolve()
+    except OSError:  # the working directory was removed
+        return str(SHIPPED_DIR)
+    return str(SHIPPED_DIR.relative_to(base)) if SHIPPED_DIR.is_relative_to(base) else str(SHIPPED_DIR)
 
 
 def _yaml_files(folder: Path) -> list[Path]:
