@@ -36,6 +36,7 @@ from __future__ import annotations
 import array
 import asyncio
 import contextlib
+import importlib
 import os
 import random
 import shutil
@@ -176,8 +177,9 @@ class SlcanSender:
     GIL are not gatewayd's), the frames written as slcan lines into a pty's master end, one `os.write` each.
     `start`/`join` as a thread; `sent_ns` (CLOCK_MONOTONIC, shared by processes) once joined."""
 
-    def __init__(self, master: int, frame_id: int, count: int, seed: int, first: int, burst: int = 1) -> None:
-        self.args = [str(a) for a in (master, frame_id, count, seed, first, RATE, burst)]
+    def __init__(self, master: int, frame_id: int, count: int, seed: int, first: int, burst: int = 1,
+                 maker: str = "tools.bench.can:payloads") -> None:
+        self.args = [str(a) for a in (master, frame_id, count, seed, first, RATE, burst, maker)]
         self.master = master
         self.sent_ns: list[int] = []
         self.cpu_ns = 0  # not in this process
@@ -212,7 +214,9 @@ def slcan_sender_main(args: list[str]) -> int:
     """The sender process: pace the frames into the fd, then write their send times (int64s) to stdout."""
     master, frame_id, count, seed, first = (int(a) for a in args[:5])
     rate, burst = float(args[5]), int(args[6])
-    lines = [slcan.encode(frame_id, payload) for payload in payloads(count, seed, first)]
+    module, _, name = args[7].partition(":")
+    make = getattr(importlib.import_module(module), name)
+    lines = [slcan.encode(frame_id, payload) for payload in make(count, seed, first)]
     sent = array.array("q")
     write, now = os.write, time.monotonic_ns
     sys.stdout.buffer.write(b"R")
@@ -257,14 +261,16 @@ class Pty:
 
 
 def sender_for(transport: str, channel: str | int, frame_id: int, count: int, seed: int = 1, first: int = 0,
-               burst: int = 1, make: Callable[[int, int, int], list[bytes]] | None = None) -> Sender | SlcanSender:
+               burst: int = 1, maker: str = "tools.bench.can:payloads") -> Sender | SlcanSender:
     """The paced sender of a transport: a python-can virtual bus (channel name) or a pty master (fd); the
-    payloads `make(count, seed, first)` (ChargerStatus `payloads` by default; a sender process makes its own)."""
+    payloads `maker(count, seed, first)` ("module:function"; a sender process imports it itself)."""
     if transport == "slcan":
         assert isinstance(channel, int)
-        return SlcanSender(channel, frame_id, count, seed, first, burst)
+        return SlcanSender(channel, frame_id, count, seed, first, burst, maker)
     assert isinstance(channel, str)
-    return Sender(channel, frame_id, (make or payloads)(count, seed, first), RATE, burst)
+    module, _, name = maker.partition(":")
+    data = getattr(importlib.import_module(module), name)(count, seed, first)
+    return Sender(channel, frame_id, data, RATE, burst)
 
 
 BURST = 74  # frames per burst: 10 ms of a saturated bus
@@ -349,11 +355,12 @@ def summarize(frames: int, sent_ns: list[int], published: list[int], seqs: list[
     """One repetition's figures from the publishes paired by content (see `paired`)."""
     latencies = sorted(paired(sent_ns, seqs, published))
     delivered = min(len(latencies), counted_in)
+    span = (max(published) - min(sent_ns)) / 1e9 if published and sent_ns else wall  # first send -> last publish
     return Run(
-        rate=delivered / (max(published) - min(sent_ns)) * 1e9 if published and sent_ns else 0.0,
+        rate=delivered / span if span > 0 else 0.0,
         lost=frames - delivered,
         cpu_us=cpu / 1e3 / max(1, delivered),
-        cpu_share=cpu / 1e9 / wall,
+        cpu_share=cpu / 1e9 / max(span, 1e-9),
         p50_ms=statistics.median(latencies) if latencies else float("nan"),
         p99_ms=latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))] if latencies else float("nan"),
         publishes=len(published),

@@ -10,6 +10,13 @@ publish of the drive's state segment. Measured as in can.py: rate into the segme
 process minus the sender's own per frame and as a share of a core, latency `bus.send` → shm publish p50/p99.
 The drive's heartbeat_timeout is long, so its silence during the run is not a loss.
 
+Two transports, as in can.py: the `virtual` bus, and slcan on a pty (the simulator's slcan adapter,
+tools/sim/slcan.py, bridges the pty to its virtual bus for the boot; the run's TPDOs are then written by a
+sender process as slcan lines straight into the pty's master end). Each TPDO's velocity is its sequence
+number (in increments/s), so a publish is paired with its frame by content; the TPDOs of one wake-up are
+folded into one publish (canio.BatchSink), and a frame is delivered by the first publish carrying it or a
+later one (can.py `paired`).
+
 Run: `python -m tools.bench.canopen [--quick]` (standalone; the suite's `--only canopen` once registered).
 """
 
@@ -17,8 +24,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import random
-import statistics
 import struct
 import tempfile
 import time
@@ -29,15 +34,17 @@ import can
 
 from gatewayd.codecs.cia402 import from_counts
 from gatewayd.config import load
+from gatewayd.drivers.canio import CanLink
 from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.model import Bus, CanopenBus
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm.client import unlink
 from gatewayd.shm.layout import Layout
 from gatewayd.shm.segment import Segment as ShmSegment
-from tools.bench.can import BURST, FULL, QUICK, RATE, Plan, Run, Sender, rate_figures
+from tools.bench.can import BURST, FULL, QUICK, TRANSPORTS, WARM, Plan, Run, rate_figures, sender_for, summarize
 from tools.bench.common import Figure, Stat, standalone, suffix, until
 from tools.sim.cia402 import SimDrives
+from tools.sim.slcan import SlcanBridge
 
 NODE = 2
 TPDO1 = 0x180 + NODE
@@ -45,7 +52,7 @@ ENABLED = 0x0627  # statusword: operation enabled, voltage enabled, remote, targ
 
 MAP = """\
 buses:
-  bench: {{kind: canopen, interface: virtual, channel: {channel}, timeout: 500ms}}
+  bench: {{kind: canopen, interface: {interface}, channel: {channel}, bitrate: 1000000, timeout: 500ms}}
 devices:
   {device}:
     bus: bench
@@ -58,13 +65,24 @@ devices:
 """
 
 
-def payloads(count: int, seed: int = 1) -> list[bytes]:
-    """TPDO1 payloads: operation enabled and a varying velocity (increments/s)."""
-    rng = random.Random(seed)
-    return [struct.pack("<Hi", ENABLED, rng.randrange(-200_000, 200_000)) for _ in range(count)]
+MAKER = "tools.bench.canopen:payloads"
+STEP = from_counts(1, 4096, 20.0)  # rad/s of one increment/s at the wheel (the map's encoder and gear)
 
 
-async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False) -> Run:
+def payloads(count: int, seed: int = 1, first: int = 0) -> list[bytes]:
+    """TPDO1 payloads: operation enabled and the sequence number (`first` + n) as velocity (increments/s),
+    negated on odd `seed`s so runs differ."""
+    sign = -1 if seed % 2 else 1
+    return [struct.pack("<Hi", ENABLED, sign * (first + n)) for n in range(count)]
+
+
+def seq_of(velocity: object) -> int | None:
+    """The sequence number a published velocity carries."""
+    return abs(round(velocity / STEP)) if isinstance(velocity, float) else None
+
+
+async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False, transport: str = "virtual"
+                       ) -> Run:
     """Boot the drive through the real runtime, silence the simulator, pace TPDOs; see the module docstring.
 
     `hot`: no sender; frames are handed to canio's `deliver` on the loop itself, back to back (gatewayd's own
@@ -73,8 +91,11 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
     device = f"drv_{sfx}"
     segment_name = f"{device}_state"
     channel = f"bench_canopen_{sfx}"
+    bridge = SlcanBridge(tmp / f"slcan_{sfx}", can.Bus(interface="virtual", channel=channel)) \
+        if transport == "slcan" else None
     path = tmp / f"{sfx}.yaml"
-    path.write_text(MAP.format(channel=channel, device=device, node=NODE))
+    path.write_text(MAP.format(interface=transport, channel=bridge.link if bridge else channel, device=device,
+                               node=NODE))
     config = load(path)
     published: list[int] = []
     contents: list[bytes] = []  # the segment's bytes at each publish: decoded after the run, paired by content
@@ -87,8 +108,13 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
             if not layouts:
                 layouts.append(segment.layout)
 
+    def seq(data: bytes) -> int | None:
+        return seq_of(layouts[0].unpack(data).get("velocity"))
+
     sim = SimDrives(channel, [NODE])
     sim.start()
+    if bridge is not None:
+        bridge.start()
     buses: list[CanopenNetwork] = []
     gateway = Gateway(config, sample_bus_factory=lambda bus: _made(buses, bus), observer=observe)
     await gateway.start()
@@ -97,58 +123,48 @@ async def gatewayd_run(plan: Plan, tmp: Path, burst: int = 1, hot: bool = False)
         await sim.stop()  # from now on only the sender's TPDOs are on the bus
         if hot:
             return _hot_path(buses[0], plan, published)
-        warm = Sender(channel, TPDO1, payloads(200, seed=2), RATE)
+        target: str | int = bridge.master if bridge is not None else channel
+        warm = sender_for(transport, target, TPDO1, 200, seed=2, first=WARM, maker=MAKER)
+        await asyncio.to_thread(warm.prepare)
         warm.start()
         await asyncio.to_thread(warm.join)
         warm.close()
-        await until(_at_least(published, 200), 10.0, "the warm-up frames")
+        await until(_carries(contents, seq, WARM + 199), 10.0, "the warm-up frames")
         published.clear()
         contents.clear()
-        frames = payloads(plan.frames)
-        sender = Sender(channel, TPDO1, frames, RATE, burst)
+        link: CanLink = buses[0].link
+        in0, folded0 = link.frames_in, link.coalesced
+        sender = sender_for(transport, target, TPDO1, plan.frames, burst=burst, maker=MAKER)
+        await asyncio.to_thread(sender.prepare)
         cpu0 = time.process_time_ns()
         wall0 = time.perf_counter()
         sender.start()
         await asyncio.to_thread(sender.join)
         with contextlib.suppress(RuntimeError):  # what never arrived is counted as lost below
-            await until(_at_least(published, plan.frames), 5.0, "every frame in the segment")
+            await until(_carries(contents, seq, plan.frames - 1), 5.0, "every frame in the segment")
         wall = time.perf_counter() - wall0
         cpu = time.process_time_ns() - cpu0 - sender.cpu_ns
         sender.close()
-        latencies = sorted(_paired(frames, sender.sent_ns, published, contents, layouts))
-        return Run(
-            rate=len(published) / (max(published) - min(sender.sent_ns)) * 1e9 if published else 0.0,
-            lost=plan.frames - len(published),
-            cpu_us=cpu / 1e3 / max(1, len(published)),
-            cpu_share=cpu / 1e9 / wall,
-            p50_ms=statistics.median(latencies) if latencies else float("nan"),
-            p99_ms=latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))] if latencies else float("nan"),
-        )
+        return summarize(plan.frames, sender.sent_ns, published, [seq(d) for d in contents], cpu, wall,
+                         link.frames_in - in0, link.coalesced - folded0)
     finally:
         await gateway.stop()
         with contextlib.suppress(Exception):  # already stopped after the boot, normally
             await sim.stop()
+        if bridge is not None:
+            bridge.stop()
+            bridge.bus.shutdown()
         for _, segment in config.segments():
             unlink(segment.name)
 
 
-def _paired(frames: list[bytes], sent_ns: list[int], published: list[int], contents: list[bytes],
-            layouts: list[Layout]) -> list[float]:
-    """Latencies (ms) of the publishes paired with the frame whose velocity they carry: by content, never by
-    position (a quality change or a coalesced burst would shift a positional pairing into nonsense)."""
-    if not layouts:
-        return []
-    by_velocity: dict[float, int] = {}
-    for index, frame in enumerate(frames[: len(sent_ns)]):
-        (counts,) = struct.unpack_from("<i", frame, 2)
-        by_velocity.setdefault(round(from_counts(counts, 4096, 20.0), 9), index)
-    out = []
-    for at, data in zip(published, contents, strict=True):
-        velocity = layouts[0].unpack(data).get("velocity")
-        index = by_velocity.get(round(velocity, 9)) if isinstance(velocity, float) else None
-        if index is not None:
-            out.append((at - sent_ns[index]) / 1e6)
-    return out
+def _carries(contents: list[bytes], seq: Any, last: int) -> Any:
+    """An `until` condition: the segment's last publishes carry the TPDO of sequence `last` or a later one."""
+
+    async def check() -> bool:
+        return any(s is not None and s >= last for s in map(seq, contents[-3:]))
+
+    return check
 
 
 def _made(buses: list[CanopenNetwork], bus: Bus) -> CanopenNetwork:
@@ -189,16 +205,21 @@ def _at_least(items: list[int], count: int) -> Any:
 async def run(quick: bool) -> list[Figure]:
     """Repetitions of the paced and the burst run, interleaved."""
     plan = QUICK if quick else FULL
-    paced: list[Run] = []
-    bursts: list[Run] = []
+    runs: dict[tuple[str, int], list[Run]] = {}
     hot: list[Run] = []
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-canopen-") as tmp:
         for _ in range(plan.reps):
-            paced.append(await gatewayd_run(plan, Path(tmp)))
-            bursts.append(await gatewayd_run(plan, Path(tmp), burst=BURST))
+            for transport in TRANSPORTS:
+                for burst in (1, BURST):
+                    runs.setdefault((transport, burst), []).append(
+                        await gatewayd_run(plan, Path(tmp), burst=burst, transport=transport))
             hot.append(await gatewayd_run(plan, Path(tmp), hot=True))
-    setup = f"virtual bus in-process, {plan.frames} TPDOs x {plan.reps}, statusword + velocity 6 B"
-    figs = rate_figures("canopen", "TPDOs", setup, paced, bursts)
+    figs: list[Figure] = []
+    for transport in TRANSPORTS:
+        where = "virtual bus in-process" if transport == "virtual" else "slcan lines into the sim adapter's pty"
+        setup = f"{where}, {plan.frames} TPDOs x {plan.reps}, statusword + velocity 6 B"
+        figs += rate_figures("canopen", "TPDOs", setup, runs[transport, 1], runs[transport, BURST],
+                             transport=transport)
     figs.append(Figure("canopen", "hot path: deliver -> segment", "µs/TPDO", Stat.of([r.cpu_us for r in hot]),
                        note=f"{sum(r.lost for r in hot)} lost; dispatch, decode, publish, pack, shm; on the loop"))
     return figs

@@ -20,34 +20,20 @@ from pathlib import Path
 
 import can
 
+from gatewayd.codecs import slcan
+
 OK = b"\r"
 ERROR = b"\a"
 
 
 def encode(msg: can.Message) -> bytes:
-    """The slcan line of a received frame (the adapter → host direction)."""
-    if msg.is_remote_frame:
-        head = f"R{msg.arbitration_id:08X}" if msg.is_extended_id else f"r{msg.arbitration_id:03X}"
-        return f"{head}{msg.dlc:d}\r".encode()
-    head = f"T{msg.arbitration_id:08X}" if msg.is_extended_id else f"t{msg.arbitration_id:03X}"
-    return f"{head}{len(msg.data):d}{bytes(msg.data).hex().upper()}\r".encode()
+    """The slcan line of a received frame (the adapter → host direction): gatewayd's codec."""
+    return slcan.encode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame, msg.dlc)
 
 
 def decode(line: bytes) -> can.Message | None:
     """The frame of a `t`/`T`/`r`/`R` line (without its CR); None for a command line; ValueError if malformed."""
-    if not line or line[:1] not in b"tTrR":
-        return None
-    kind = chr(line[0])
-    width = 8 if kind in "TR" else 3
-    ident = int(line[1 : 1 + width], 16)
-    dlc = int(line[1 + width : 2 + width])
-    if dlc > 8:
-        raise ValueError(f"dlc {dlc}")
-    data = b"" if kind in "rR" else bytes.fromhex(line[2 + width : 2 + width + 2 * dlc].decode())
-    if kind in "tT" and len(data) != dlc:
-        raise ValueError("short data")
-    return can.Message(arbitration_id=ident, is_extended_id=width == 8, is_remote_frame=kind in "rR",
-                       dlc=dlc, data=data)
+    return slcan.decode(line)
 
 
 class SlcanBridge:
@@ -69,6 +55,11 @@ class SlcanBridge:
         self._buffer = bytearray()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._notifier: can.Notifier | None = None
+
+    @property
+    def master(self) -> int:
+        """The adapter's end of the pty (a benchmark writes frames into it as the adapter would)."""
+        return self._master
 
     def start(self) -> None:
         """Create the symlink and start bridging (call on the loop)."""
