@@ -108,6 +108,8 @@ class Splitter:
         out: list[can.Message] = []
         for line in lines:
             try:
+                if len(line) > MAX_LINE:
+                    raise ValueError("too long")
                 msg = decode(line, timestamp)
             except ValueError:
                 self.bad_lines += 1
