@@ -355,7 +355,8 @@ async def test_device_values_arrive_on_ros_topics(plc: SimServer, system: Any, r
     by_name = {s["name"]: s for s in diagnostics["status"]}
     ours = by_name[f"gatewayd/conveyor/r1state_{U}"]
     assert ours["message"] == "GOOD" and ours["level"] == 0 and ours["hardware_id"] == "conveyor"
-    assert by_name[f"gatewayd/conveyor/r1cmd_{U}"]["message"] == "GOOD"
+    # No command yet: the device holds the safe values gatewayd wrote at start, and the diagnostics say so.
+    assert by_name[f"gatewayd/conveyor/r1cmd_{U}"]["message"] == "GOOD, the device holds the safe values"
     assert node.proc.poll() is None, node.log()
 
 

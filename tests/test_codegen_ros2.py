@@ -184,6 +184,10 @@ async def test_command_message_reaches_the_device_and_keeps_the_deadman_fed(tmp_
             # Commands stop: after 1 s the deadman writes the safe value.
             await until(lambda: _at(plc, SETPOINT, 0.0), 3.0, "deadman safe value")
             assert (await rig.status())["devices"]["conveyor"]["segments"][rig.name("r2cmd")]["deadman"] == "fired"
+            # The diagnostics say what the device has now: its safe values, not the last command.
+            await until(lambda: relay.status() and {"key": "holding_safe", "value": "true"} in relay.status()["values"],
+                        3.0, "holding_safe in the diagnostics")
+            assert "the device holds the safe values" in relay.status()["message"]
         finally:
             relay.close()
 

@@ -516,6 +516,7 @@ def test_sidecar_bytes_match_the_c_header(tmp_path: Path) -> None:
         heartbeat_mono_ns=13,
         applied_seq=5,
         result=Result.REFUSED,
+        flags=sidecar.FLAG_HOLDING_SAFE,
         writer_pid=99,
         writer_seq=6,
         writer_wall_ns=14,
@@ -523,7 +524,7 @@ def test_sidecar_bytes_match_the_c_header(tmp_path: Path) -> None:
     blob = sidecar.pack(m)
     fields = [
         "magic", "version", "direction", "quality", "layout_hash", "struct_size", "daemon_pid", "seq",
-        "update_mono_ns", "update_wall_ns", "heartbeat_mono_ns", "applied_seq", "result", "writer_pid",
+        "update_mono_ns", "update_wall_ns", "heartbeat_mono_ns", "applied_seq", "result", "flags", "writer_pid",
         "writer_seq", "writer_wall_ns",
     ]  # fmt: skip
     prints = "\n".join(f'    printf("{f}=%llu\\n", (unsigned long long)m.{f});' for f in fields)

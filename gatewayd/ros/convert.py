@@ -241,6 +241,8 @@ def diagnostic_status(
         if binding.direction is Direction.TO_DEVICE and meta.applied_seq:
             level = max(level, _RESULT_LEVEL.get(meta.result, OK))
             text += f", last command {meta.result.name}"
+        if binding.direction is Direction.TO_DEVICE and meta.holding_safe:
+            text += ", the device holds the safe values"  # deadman fired, or no command delivered yet
         if silent > binding.silent_after:
             level, text = STALE, f"gatewayd silent for {silent:.1f} s"
         if problem:
@@ -253,6 +255,7 @@ def diagnostic_status(
                 ("writer_seq", str(meta.writer_seq)),
                 ("applied_seq", str(meta.applied_seq)),
                 ("result", meta.result.name),
+                ("holding_safe", "true" if meta.holding_safe else "false"),
             ]
     return {
         "level": octet(level),

@@ -121,6 +121,7 @@ class Channel {
       s.values.push_back(kv("writer_seq", meta_.writer_seq));
       s.values.push_back(kv("applied_seq", meta_.applied_seq));
       s.values.push_back(kv("result", result_name(meta_.result)));
+      s.values.push_back(kv("holding_safe", (meta_.flags & GATEWAYD_FLAG_HOLDING_SAFE) ? "true" : "false"));
     }
     s.message = quality_name(q);
     if (heartbeat_age > options_.daemon_timeout) {
@@ -134,6 +135,9 @@ class Channel {
       } else if (command && meta_.result == GATEWAYD_RESULT_DEVICE_ERROR) {
         s.level = diagnostic_msgs::DiagnosticStatus::ERROR;
         s.message = "GOOD, last command DEVICE_ERROR";
+      }
+      if (command && (meta_.flags & GATEWAYD_FLAG_HOLDING_SAFE)) {
+        s.message += ", the device holds the safe values";  // deadman fired, or no command delivered yet
       }
     } else if (q == GATEWAYD_QUALITY_NOT_YET) {
       s.level = diagnostic_msgs::DiagnosticStatus::WARN;
