@@ -87,8 +87,8 @@ class Splitter:
         """Add received bytes; every complete ADU found, in order."""
         buf = self._buffer
         if not buf and len(data) >= HEADER:  # the usual case: exactly one whole reply in one segment
-            tid, unit, size = self._header(data)
-            if size == len(data):
+            tid, protocol, length, unit = _HEAD.unpack_from(data)
+            if protocol == 0 and length >= _MIN_LENGTH and length + 6 == len(data):
                 return [(tid, unit, data[HEADER:])]
         buf += data
         frames: list[tuple[int, int, bytes]] = []

@@ -26,14 +26,16 @@ units). Framing is `gatewayd.codecs.mbap`, PDUs are `gatewayd.codecs.modbus_pdu`
 from __future__ import annotations
 
 import asyncio
+import math
 import struct
+import time
+from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 from gatewayd.codecs.mbap import BadFrame, Splitter, decode_adu, encode_adu
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.codecs.modbus_pdu import (
-    READ_FUNCTION,
     BadReply,
     check_write,
     describe_exception,
@@ -79,11 +81,8 @@ class _Image(Mapping[tuple[Table, int], int]):
 
     __slots__ = ("_blocks",)
 
-    def __init__(self) -> None:
-        self._blocks: list[tuple[Table, int, tuple[int, ...]]] = []
-
-    def add(self, table: Table, start: int, values: tuple[int, ...]) -> None:
-        self._blocks.append((table, start, values))
+    def __init__(self, blocks: list[tuple[Table, int, tuple[int, ...]]]) -> None:
+        self._blocks = blocks  # (table, first address, values) per request of the plan
 
     def __getitem__(self, key: tuple[Table, int]) -> int:
         table, address = key
@@ -104,19 +103,32 @@ class _Image(Mapping[tuple[Table, int], int]):
         return sum(1 for _ in self)
 
 
+_now = time.monotonic  # deadlines and busy time; the timer is armed relative to it (call_later)
+_WIRES_KEPT = 1024  # cached request bytes (a map has a few requests per device): cleared beyond this
 _WORDS: dict[int, struct.Struct] = {}  # register count -> the struct unpacking a read reply's data
 
 
-def _registers(request: ReadRequest, reply: bytes) -> tuple[int, ...]:
-    """The words of an FC 3/4 reply (checked as `modbus_pdu.read_values` checks it, unpacked in one call)."""
-    count = request.count
-    if len(reply) != 2 + 2 * count or reply[1] != 2 * count or reply[0] != READ_FUNCTION[request.table]:
-        return read_values(request, reply)  # raises BadReply with the reason
+def _words(count: int) -> struct.Struct:
     words = _WORDS.get(count)
     if words is None:
         words = _WORDS[count] = struct.Struct(f">{count}H")
-    values: tuple[int, ...] = words.unpack_from(reply, 2)
-    return values
+    return words
+
+
+def _tail(unit: int, pdu: bytes) -> bytes:
+    """An ADU without its transaction id (protocol id, length, unit, PDU): `encode_adu` with id 0, cut."""
+    return encode_adu(0, unit, pdu)[2:]
+
+
+@dataclass(frozen=True, slots=True)
+class _Wire:
+    """A request's ADU after the transaction id, its function, and for a register read the reply's PDU
+    size and the struct that unpacks its words (None: bits, or a write)."""
+
+    tail: bytes
+    function: int
+    size: int
+    words: struct.Struct | None
 
 
 def _what(request: Request) -> str:
@@ -133,7 +145,10 @@ class MbapDriver:
         self._udp = isinstance(bus, ModbusUdpBus)
         self._where = f"{bus.name} ({bus.host}:{bus.port}{', UDP' if self._udp else ''})"
         self.stats = MbapStats()
-        self._lock = asyncio.Lock()
+        self._lock = asyncio.Lock()  # connect() against connect()
+        self._busy = False  # a request is on the wire; others wait in `_waiting` (cheaper than a Lock)
+        self._waiting: deque[asyncio.Future[None]] = deque()
+        self._wires: dict[tuple[int, int], tuple[ReadRequest, _Wire]] = {}
         self._edge: StreamEdge | DatagramEdge | None = None
         self._splitter = Splitter()
         self._tid = 0
@@ -141,6 +156,7 @@ class MbapDriver:
         self._awaited: tuple[int, int, Request, float, asyncio.Future[bytes]] | None = None
         self._deadline = 0.0
         self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf  # when it fires (time.monotonic)
 
     @property
     def bus(self) -> ModbusTcpBus | ModbusUdpBus:
@@ -177,21 +193,32 @@ class MbapDriver:
 
     async def read(self, unit: int, plan: Sequence[ReadRequest], *, timeout: float | None = None) -> RegisterImage:
         """Run every request of a read plan in order; the image holds each word or bit (0/1) read."""
-        image = _Image()
+        blocks: list[tuple[Table, int, tuple[int, ...]]] = []
+        limit = self._bus.timeout if timeout is None else timeout
+        wires = self._wires
         for request in plan:
-            reply = await self._call(unit, read_pdu(request), request, timeout)
-            try:
-                values = read_values(request, reply) if request.table.is_bits else _registers(request, reply)
-            except BadReply as exc:
-                raise self._bad(unit, request, exc) from None
-            image.add(request.table, request.address, values)
-        return image
+            hit = wires.get((id(request), unit))
+            wire = hit[1] if hit is not None and hit[0] is request else self._wire(unit, request)
+            reply = await self._transact(unit, wire, request, limit)
+            words, size = wire.words, wire.size
+            if words is not None and len(reply) == size and reply[0] == wire.function and reply[1] == size - 2:
+                values: tuple[int, ...] = words.unpack_from(reply, 2)  # the usual case: read_values' checks
+            else:
+                self._refused(unit, wire.function, request, reply)
+                try:
+                    values = read_values(request, reply)
+                except BadReply as exc:
+                    raise self._bad(unit, request, exc) from None
+            blocks.append((request.table, request.address, values))
+        return _Image(blocks)
 
     async def write(self, unit: int, batch: Sequence[WriteRequest], *, timeout: float | None = None) -> None:
         """Run every write request in order; stops at the first failure (earlier ones stay written)."""
+        limit = self._bus.timeout if timeout is None else timeout
         for request in batch:
             pdu = write_pdu(request)
-            reply = await self._call(unit, pdu, request, timeout)
+            reply = await self._transact(unit, _Wire(_tail(unit, pdu), pdu[0], 0, None), request, limit)
+            self._refused(unit, pdu[0], request, reply)
             try:
                 check_write(pdu, reply)
             except BadReply as exc:
@@ -199,32 +226,42 @@ class MbapDriver:
 
     # -- one transaction ------------------------------------------------------------------------------------
 
-    async def _call(self, unit: int, pdu: bytes, request: Request, timeout: float | None) -> bytes:
-        reply = await self._transact(unit, pdu, request, self._bus.timeout if timeout is None else timeout)
-        code = exception_code(reply, pdu[0])
+    def _wire(self, unit: int, request: ReadRequest) -> _Wire:
+        """A read's bytes after the transaction id and how its reply looks, kept per (request, unit): the
+        runtime reads the same plan every poll, and building them costs more than the rest of a request."""
+        key = (id(request), unit)
+        if len(self._wires) >= _WIRES_KEPT:
+            self._wires.clear()
+        pdu = read_pdu(request)
+        words = None if request.table.is_bits else _words(request.count)
+        wire = _Wire(_tail(unit, pdu), pdu[0], 2 + 2 * request.count, words)
+        self._wires[key] = (request, wire)
+        return wire
+
+    def _refused(self, unit: int, function: int, request: Request, reply: bytes) -> None:
+        code = exception_code(reply, function)
         if code is not None:
             self.stats.count(self.stats.exceptions, unit)
             raise DeviceError(f"{self._where}: unit {unit} refused {_what(request)}: exception "
                               f"{describe_exception(code)}", code=code)
-        return reply
 
-    async def _transact(self, unit: int, pdu: bytes, request: Request, limit: float) -> bytes:
-        async with self._lock:
+    async def _transact(self, unit: int, wire: _Wire, request: Request, limit: float) -> bytes:
+        if self._busy:
+            await self._wait_turn()
+        self._busy = True
+        try:
             edge = self._edge
             if edge is None:
                 raise TransportError(f"{self._where}: not connected")
             loop = asyncio.get_running_loop()
             self._tid = tid = (self._tid + 1) & 0xFFFF
             reply: asyncio.Future[bytes] = loop.create_future()
-            start = loop.time()
+            start = _now()
             self._deadline = deadline = start + limit
-            timer = self._timer
-            if timer is None or timer.when() > deadline:
-                if timer is not None:
-                    timer.cancel()
-                self._timer = loop.call_at(deadline, self._expire)
+            if deadline < self._timer_at:  # no timer, or one for later than this request's deadline
+                self._arm(loop, deadline)
             self._awaited = (tid, unit, request, limit, reply)
-            adu = encode_adu(tid, unit, pdu)
+            adu = tid.to_bytes(2, "big") + wire.tail
             stats = self.stats
             stats.transactions += 1
             stats.bytes_out += len(adu)
@@ -235,17 +272,48 @@ class MbapDriver:
                 return await reply
             finally:
                 self._awaited = None
-                stats.busy += loop.time() - start
+                stats.busy += _now() - start
+        finally:
+            if self._waiting:
+                self._next_turn()
+            else:
+                self._busy = False
+
+    async def _wait_turn(self) -> None:
+        """Wait until the request on the wire is done (requests of concurrent callers go in arrival order)."""
+        turn = asyncio.get_running_loop().create_future()
+        self._waiting.append(turn)
+        try:
+            await turn
+        except asyncio.CancelledError:
+            if turn.done() and not turn.cancelled():  # handed the turn just as we were cancelled: pass it on
+                self._next_turn()
+            else:
+                self._waiting.remove(turn)
+            raise
+
+    def _next_turn(self) -> None:
+        while self._waiting:
+            turn = self._waiting.popleft()
+            if not turn.done():
+                turn.set_result(None)  # the connection stays busy: it is theirs now
+                return
+        self._busy = False
+
+    def _arm(self, loop: asyncio.AbstractEventLoop, deadline: float) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer_at = deadline
+        self._timer = loop.call_later(max(0.0, deadline - _now()), self._expire)
 
     def _expire(self) -> None:
         """The connection's timer: fail the awaited request if its deadline passed, else wait on for it."""
-        self._timer = None
+        self._timer, self._timer_at = None, math.inf
         awaited = self._awaited
         if awaited is None or awaited[4].done():
             return
-        loop = asyncio.get_running_loop()
-        if loop.time() < self._deadline:  # armed for an earlier request that was answered in time
-            self._timer = loop.call_at(self._deadline, self._expire)
+        if _now() < self._deadline:  # armed for an earlier request that was answered in time
+            self._arm(asyncio.get_running_loop(), self._deadline)
             return
         _, unit, request, limit, reply = awaited
         self.stats.count(self.stats.timeouts, unit)

@@ -72,6 +72,7 @@ class _Edge:
 
     def close(self) -> None:
         """Close the edge; the receiver hears nothing of it, a waiter in `drained()` gets TransportError."""
+        self._down()
         transport, self._transport = self._transport, None
         self._wake(TransportError(f"{self._where}: closed"))
         if transport is not None:
@@ -94,10 +95,14 @@ class _Edge:
     def _gone(self, reason: str) -> None:
         if self._transport is None:  # closed by us, or already reported
             return
+        self._down()
         transport, self._transport = self._transport, None
         transport.close()
         self._wake(TransportError(f"{self._where}: {reason}"))
         self._receiver.lost(reason)
+
+    def _down(self) -> None:
+        self.__dict__.pop("send", None)  # the class's `send` again, which raises TransportError
 
     def _wake(self, exc: Exception | None) -> None:
         resumed, self._resumed = self._resumed, None
@@ -116,7 +121,9 @@ class StreamEdge(_Edge, asyncio.Protocol):
         sock = transport.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        cast(asyncio.WriteTransport, transport).set_write_buffer_limits(high=HIGH_WATER)
+        writer = cast(asyncio.WriteTransport, transport)
+        writer.set_write_buffer_limits(high=HIGH_WATER)
+        self.send = writer.write  # type: ignore[method-assign]  # the hot path: no call of ours in between
 
     def data_received(self, data: bytes) -> None:
         self._receiver.received(data)
@@ -126,11 +133,10 @@ class StreamEdge(_Edge, asyncio.Protocol):
         return False
 
     def send(self, data: bytes) -> None:
-        """Queue bytes for the peer (written at once when the socket takes them); TransportError when down."""
-        transport = self._transport
-        if transport is None:
-            raise TransportError(f"{self._where}: not connected")
-        cast(asyncio.WriteTransport, transport).write(data)
+        """Queue bytes for the peer (written at once when the socket takes them); TransportError when down.
+
+        While up, this is the transport's own `write` (set in `connection_made`, taken back on loss)."""
+        raise TransportError(f"{self._where}: not connected")
 
 
 class DatagramEdge(_Edge, asyncio.DatagramProtocol):
