@@ -127,7 +127,7 @@ async def test_exception_response_is_device_error_and_link_stays_up(
     with pytest.raises(DeviceError) as caught:
         await read_words(driver, H, 0, 2)
     assert caught.value.code == 2
-    assert "illegal address" in str(caught.value)
+    assert "illegal data address" in str(caught.value)
     assert driver.connected
     sim.exception_code = None
     await sim.set_words(H, 0, (5, 6))
@@ -144,23 +144,23 @@ async def test_address_outside_the_device_is_device_error(driver: ModbusTcpDrive
 async def test_slow_server_times_out_and_the_late_reply_is_never_taken(
     sim: SimServer, driver: ModbusTcpDriver
 ) -> None:
-    """A late answer raises DeviceTimeout in time; the next request gets its own data, not the late reply."""
+    """A late answer raises DeviceTimeout in time; the connection stays, the late reply is dropped and
+    counted by its transaction id, and the next request gets its own data."""
     await sim.set_words(H, 0, (111, 111))
     await sim.set_words(H, 100, (222, 222))
-    sim.delay = 1.4 * TIMEOUT
+    sim.reply_delay = 1.4 * TIMEOUT  # replies held, each with its own transaction id
     started = time.monotonic()
     with pytest.raises(DeviceTimeout):
         await read_words(driver, H, 0, 2)
     assert TIMEOUT <= time.monotonic() - started < TIMEOUT + 0.2
-    assert not driver.connected  # closed, so the late reply has nowhere to go
-    # The next request is still waiting when the late reply comes out (at 1.4 x TIMEOUT): on the same
-    # connection pymodbus's server would stamp it with this request's transaction id.
-    sim.delay = 0.8 * TIMEOUT
-    assert await read_words(driver, H, 100, 2) == [222, 222]  # dials a fresh connection itself
     assert driver.connected
-    assert sim.answered == 2
-    sim.delay = 0.0
+    # The next request is still waiting when the late reply comes out (at 1.4 x TIMEOUT).
+    sim.reply_delay = 0.8 * TIMEOUT
     assert await read_words(driver, H, 100, 2) == [222, 222]
+    assert driver.stats.late_replies == 1
+    sim.reply_delay = 0.0
+    assert await read_words(driver, H, 100, 2) == [222, 222]
+    assert driver.connected and driver.stats.timeouts == {1: 1} and driver.stats.responses == 2
 
 
 async def test_per_request_timeout_overrides_the_bus_timeout(sim: SimServer, driver: ModbusTcpDriver) -> None:
@@ -209,12 +209,13 @@ async def test_connection_lost_mid_request_fails_at_once(sim: SimServer) -> None
 
 
 async def test_half_open_connection_times_out(sim: SimServer, driver: ModbusTcpDriver) -> None:
-    """A peer that keeps the TCP connection but never answers gives DeviceTimeout, also on a fresh dial."""
+    """A peer that keeps the TCP connection but never answers gives DeviceTimeout each time; the connection
+    stays (the replies held come out late when it answers again, and are dropped as late)."""
     sim.set_half_open(True)
     for _ in range(2):
         with pytest.raises(DeviceTimeout):
             await read_words(driver, H, 0, 1)
-        assert not driver.connected
+        assert driver.connected
     sim.set_half_open(False)
     await sim.set_words(H, 0, (9,))
     assert await read_words(driver, H, 0, 1) == [9]

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 ENTRY_POINT_GROUP = "gatewayd.drivers"
 
 BUILTIN: Mapping[str, tuple[str, str]] = {
-    "modbus_tcp": ("gatewayd.drivers.modbus_tcp", "ModbusTcpDriver"),
+    "modbus_tcp": ("gatewayd.drivers.mbap", "MbapDriver"),
     "modbus_rtu": ("gatewayd.drivers.modbus_rtu", "ModbusRtuDriver"),
     "modbus_rtu_over_tcp": ("gatewayd.drivers.modbus_rtu_tcp", "ModbusRtuOverTcpDriver"),
     "modbus_udp": ("gatewayd.drivers.modbus_udp", "ModbusUdpDriver"),

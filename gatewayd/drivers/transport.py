@@ -25,6 +25,7 @@ A serial-port edge (a descriptor on the loop) fits the same shape: `send`, `paus
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
 from typing import Protocol, cast
 
@@ -88,7 +89,7 @@ class _Edge:
         self._wake(None)
 
     def connection_lost(self, exc: Exception | None) -> None:
-        self._gone(f"connection lost: {exc}" if exc else "connection closed by the peer")
+        self._gone(f"connection lost: {exc}" if exc else "connection lost: closed by the peer")
 
     # -----------------------------------------------------------------------------------------------------
 
@@ -129,7 +130,7 @@ class StreamEdge(_Edge, asyncio.Protocol):
         self._receiver.received(data)
 
     def eof_received(self) -> bool:
-        self._gone("connection closed by the peer (end of file)")
+        self._gone("connection lost: the peer closed it (end of file)")
         return False
 
     def send(self, data: bytes) -> None:
@@ -181,7 +182,7 @@ async def open_stream(host: str, port: int, timeout: float, receiver: Receiver, 
         edge.close()
         raise TransportError(f"{where}: no connection within {timeout * 1000:.0f} ms") from None
     except OSError as exc:
-        raise TransportError(f"{where}: cannot connect: {exc.strerror or exc}") from None
+        raise TransportError(f"{where}: cannot connect: {_reason(exc)}") from None
     return edge
 
 
@@ -196,5 +197,10 @@ async def open_datagram(host: str, port: int, timeout: float, receiver: Receiver
         edge.close()
         raise TransportError(f"{where}: no socket within {timeout * 1000:.0f} ms") from None
     except OSError as exc:
-        raise TransportError(f"{where}: cannot open the socket: {exc.strerror or exc}") from None
+        raise TransportError(f"{where}: cannot open the socket: {_reason(exc)}") from None
     return edge
+
+
+def _reason(exc: OSError) -> str:
+    # asyncio's "Connect call failed (host, port)" hides the errno's name ("Connection refused").
+    return os.strerror(exc.errno) if exc.errno else str(exc)

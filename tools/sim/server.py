@@ -73,6 +73,7 @@ class SimServer:
         self._exception: ExcCodes | None = None
         self.delay = 0.0  # seconds every client request is answered late
         self.reply_delay = 0.0  # seconds every reply is held before it is sent (its transaction id kept)
+        self.held_sent = 0  # replies sent after being held by `reply_delay`
         self.mute_units: set[int] = set()  # unit ids that never answer (a dead unit behind a gateway)
         self.refused_functions: frozenset[int] = frozenset()  # answered ILLEGAL_FUNCTION (e.g. {5, 6})
         self.requests = 0  # client requests seen (each table access of a request counts)
@@ -277,6 +278,7 @@ class SimServer:
                 def later() -> None:
                     if handler.transport is not None:  # the connection may have closed meanwhile
                         send(pdu, addr)
+                        self.held_sent += 1
 
                 if self.reply_delay > 0:
                     asyncio.get_running_loop().call_later(self.reply_delay, later)
