@@ -12,7 +12,7 @@ command -v cmake >/dev/null || need+=(cmake)
 command -v catkin_make >/dev/null || need+=(catkin)
 command -v roscore >/dev/null || need+=(ros-core-dev)
 command -v rostopic >/dev/null || need+=(python3-rostopic)
-for pkg in libroscpp-dev libstd-msgs-dev libsensor-msgs-dev libgeometry-msgs-dev libdiagnostic-msgs-dev \
+for pkg in libmodbus-dev libroscpp-dev libstd-msgs-dev libsensor-msgs-dev libgeometry-msgs-dev libdiagnostic-msgs-dev \
            python3-genmsg python3-gencpp python3-genpy \
            python3-sensor-msgs python3-geometry-msgs python3-diagnostic-msgs; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")

@@ -30,6 +30,7 @@ BENCHMARKS = {
     "canopen": "tools.bench.canopen",
     "bms": "tools.bench.bms",
     "zenoh": "tools.bench.zenoh",
+    "modbus_request": "tools.bench.modbus_request",
 }
 
 

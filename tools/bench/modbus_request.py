@@ -125,7 +125,6 @@ PY_CLIENTS: dict[str, tuple[str, str]] = {
     "pymodbus AsyncModbusTcpClient, uvloop": ("pymodbus", "uvloop"),
 }
 LIBMODBUS = "libmodbus modbus_read_registers (C, gcc -O2)"
-OURS, PYMODBUS = "gatewayd MBAP master, asyncio", "pymodbus AsyncModbusTcpClient, asyncio"
 TARGET_C, TARGET_PY = 1.5, 0.4
 
 
@@ -299,31 +298,26 @@ async def run(quick: bool) -> list[Figure]:
 
 
 def _figures(samples: dict[str, list[float]], served: str, skipped: str) -> list[Figure]:
+    """Each client alone, then ours against each baseline on the same loop; the targets on both loops
+    (gatewayd runs on uvloop where it is installed, `--loop auto`, else on asyncio)."""
     note = f"client CPU per {COUNT}-register read; server: {served}, its own process"
-    figures = []
-    ours, py = samples[OURS], samples[PYMODBUS]
-    for name, values in samples.items():
-        if name == OURS:
-            continue
-        figures.append(Figure("modbus_request", name, "µs/request", Stat.of(values), note=note))
-    r_py = ratios(ours, py)
-    figures.append(Figure("modbus_request", f"{OURS} vs pymodbus", "µs/request", Stat.of(ours), Stat.of(py),
-                          PYMODBUS, r_py, f"<= {TARGET_PY}x pymodbus", r_py.median <= TARGET_PY, note))
-    uv_ours, uv_py = samples["gatewayd MBAP master, uvloop"], samples["pymodbus AsyncModbusTcpClient, uvloop"]
-    r_uv = ratios(uv_ours, uv_py)
-    figures.append(Figure("modbus_request", "gatewayd MBAP master vs pymodbus, both on uvloop", "µs/request",
-                          Stat.of(uv_ours), Stat.of(uv_py), "pymodbus, uvloop", r_uv, "", None, note))
-    if LIBMODBUS in samples:
-        c = samples[LIBMODBUS]
-        r_c = ratios(ours, c)
-        figures.append(Figure("modbus_request", f"{OURS} vs libmodbus", "µs/request", Stat.of(ours), Stat.of(c),
-                              LIBMODBUS, r_c, f"<= {TARGET_C}x libmodbus", r_c.median <= TARGET_C, note))
-        r_cu = ratios(uv_ours, c)
-        figures.append(Figure("modbus_request", "gatewayd MBAP master, uvloop, vs libmodbus", "µs/request",
-                              Stat.of(uv_ours), Stat.of(c), LIBMODBUS, r_cu, "", None, note))
-    else:
-        figures.append(Figure("modbus_request", "libmodbus baseline skipped", "µs/request", Stat.of(ours),
-                              note=f"skipped: {skipped}"))
+    figures = [Figure("modbus_request", name, "µs/request", Stat.of(values), note=note)
+               for name, values in samples.items()]
+    for loop in ("asyncio", "uvloop"):
+        ours, py = samples[f"gatewayd MBAP master, {loop}"], samples[f"pymodbus AsyncModbusTcpClient, {loop}"]
+        r_py = ratios(ours, py)
+        figures.append(Figure("modbus_request", f"gatewayd MBAP master vs pymodbus, both on {loop}", "µs/request",
+                              Stat.of(ours), Stat.of(py), f"pymodbus, {loop}", r_py, f"<= {TARGET_PY}x pymodbus",
+                              r_py.median <= TARGET_PY, note))
+        if LIBMODBUS in samples:
+            c = samples[LIBMODBUS]
+            r_c = ratios(ours, c)
+            figures.append(Figure("modbus_request", f"gatewayd MBAP master on {loop} vs libmodbus", "µs/request",
+                                  Stat.of(ours), Stat.of(c), LIBMODBUS, r_c, f"<= {TARGET_C}x libmodbus",
+                                  r_c.median <= TARGET_C, note))
+    if LIBMODBUS not in samples:
+        figures.append(Figure("modbus_request", "libmodbus baseline", "µs/request",
+                              Stat.of(samples["gatewayd MBAP master, asyncio"]), note=f"skipped: {skipped}"))
     return figures
 
 
