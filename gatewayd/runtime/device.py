@@ -25,7 +25,7 @@ from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, TransportE
 from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Table, Value
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import BusLink, LinkDown
-from gatewayd.runtime.outputs import Outputs
+from gatewayd.runtime.outputs import Outputs, RegisterWire
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 
 log = structlog.get_logger()
@@ -67,7 +67,7 @@ class DeviceTask:
         self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
         self._guard = self._segments.guard
         self._grid = Grid(device.poll, self.stats)
-        self._outputs = Outputs(device, self._slots, self.stats, self._send, self._guard, self._log)
+        self._outputs = Outputs(self._slots, self.stats, RegisterWire(device, self._send), self._guard, self._log)
 
     @property
     def slots(self) -> tuple[Slot, ...]:

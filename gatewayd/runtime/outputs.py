@@ -1,39 +1,116 @@
-"""The ROS -> device half of a device: restore outputs, look at command segments, write commands.
+"""The ROS -> device half of every device: restore outputs, look at command segments, write commands.
 
-The rules themselves (what is a command, the deadman) are gatewayd/runtime/commands.py; this module applies
-them to the wire: encode with range checks, refuse a command whole, coalesce into requests, report results.
+The rules themselves (what is a command, the deadman, what the device has) are gatewayd/runtime/commands.py;
+this module applies them to the wire, the same way for register devices and for devices whose drivers take
+named values: range-check each field (a `Wire` says how), refuse a command whole when one field is refused,
+send the rest, tell the tracker what the device now has, report the result against the writer's sequence,
+and say in the sidecar whether the device holds the safe values. Two wires exist:
+
+- `RegisterWire`: the Modbus codec encodes (scale, offset, range, wire encoding) into register words, which
+  go out in as few write requests as possible (`plan_writes`).
+- `DriverWire`: `codecs.limits` checks engineering values, which the device's `SampleDriver.command` takes
+  by point key; its own verdict (a drive not enabled: REFUSED) counts like the range check's.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import structlog
 
+from gatewayd.codecs import limits
 from gatewayd.codecs.modbus import WriteRequest, encode, plan_writes
-from gatewayd.errors import DeviceError, TransportError
+from gatewayd.errors import DeviceError, GatewayError, TransportError
 from gatewayd.model import Device, Quality, Result, Value
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.slots import DeviceStats, Slot
+from gatewayd.types import SampleDriver
 
 LOG_EVERY = 5.0  # seconds between two log lines of one repeating command problem
 
 Send = Callable[[Sequence[WriteRequest]], Awaitable[None]]
 Guard = Callable[[Slot, Awaitable[Any]], Awaitable[Any]]
+Run = Callable[[Awaitable[None]], Awaitable[None]]  # how the task runs an exchange (its error handling)
+Halt = Callable[[str], Awaitable[None]]  # the protocol's stop beyond safe values (a drive's quick stop)
+
+
+class Wire(Protocol):
+    """How one device kind puts checked values on the wire."""
+
+    def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
+        """(result, reason, part) for one field; None when the field does not reach this device."""
+        ...
+
+    async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
+        """Send the prepared parts of one command; the device's verdict. Raises DeviceError/TransportError."""
+        ...
+
+
+class RegisterWire:
+    """Register devices: the Modbus codec's words, coalesced into requests that `send` puts on the bus."""
+
+    def __init__(self, device: Device, send: Send) -> None:
+        self._device = device
+        self._send = send
+
+    def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
+        enc = encode(slot.segment.field(name), value)
+        return enc.result, enc.reason, enc.words
+
+    async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
+        words: dict[Any, int] = {}
+        for part in parts:
+            assert isinstance(part, dict)
+            words.update(part)
+        await self._send(plan_writes(words, write_fc=self._device.write_fc))
+        return Result.APPLIED
+
+
+class DriverWire:
+    """Devices whose driver takes named values: range-checked here, handed over by point key."""
+
+    def __init__(self, driver: Callable[[], SampleDriver | None]) -> None:
+        self._driver = driver
+
+    def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
+        field = slot.segment.field(name)
+        if field.point is None:
+            return None
+        checked = limits.check(field, value)
+        if checked.value is None:
+            return Result.REFUSED, checked.reason, None
+        return checked.result, checked.reason, (field.point.key, checked.value)
+
+    async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
+        driver = self._driver()
+        if driver is None:
+            raise DeviceError("the device's driver is not started")
+        keyed: dict[str, Value] = {}
+        for part in parts:
+            assert isinstance(part, tuple)
+            keyed[part[0]] = part[1]
+        return await driver.command(slot.segment.name, keyed)
+
+
+async def _await(work: Awaitable[None]) -> None:
+    await work
 
 
 class Outputs:
-    """Carries one device's commands; `send` puts write requests on the bus, `guard` contains segment errors."""
+    """Carries one device's commands over its `wire`; `guard` contains segment errors, `run` runs an exchange
+    with the task's error handling (register devices let bus errors through to their cycle; sample devices
+    sort them into misses and losses), `halt` is the protocol's own stop after safe values, if it has one."""
 
-    def __init__(self, device: Device, slots: list[Slot], stats: DeviceStats, send: Send, guard: Guard,
-                 log: structlog.typing.FilteringBoundLogger) -> None:
-        self._device = device
+    def __init__(self, slots: list[Slot], stats: DeviceStats, wire: Wire, guard: Guard,
+                 log: structlog.typing.FilteringBoundLogger, *, run: Run = _await, halt: Halt | None = None) -> None:
         self._slots = slots
         self._stats = stats
-        self._send = send
+        self._wire = wire
         self._guard = guard
+        self._run = run
+        self._halt = halt
         self._log = log
         # Commands come at the writer's publish rate (10 Hz from a ROS node): a refusal is logged once per
         # LOG_EVERY per segment and field, the repeats counted (the result code answers every one).
@@ -50,14 +127,11 @@ class Outputs:
                 continue
             slot.tracker.expire(now)
             slot.tracker.invalidate()
-            constants = slot.tracker.constants()
-            if constants:  # device settings first: e.g. the module's watchdog, before any output
+            if constants := slot.tracker.constants():  # device settings first: e.g. the module's watchdog
                 await self.write(slot, constants, command=False)
-            safe = slot.tracker.safe_values()
-            if safe:
+            if safe := slot.tracker.safe_values():
                 await self.write(slot, safe, command=False, safe=True)
-            replay = slot.tracker.replay_values()
-            if replay:
+            if replay := slot.tracker.replay_values():
                 await self.write(slot, replay)
             await self._show_held(slot)
 
@@ -77,14 +151,14 @@ class Outputs:
                 if online and slot.tracker.segment_lost():
                     self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
                                     error=slot.error)
-                    await self.write(slot, slot.tracker.safe_values(), command=False, safe=True)
+                    await self._run(self.safe_stop(slot, "command segment unavailable"))
                 continue
             assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
             if decision.fired:
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
                 if online:
-                    await self.write(slot, decision.writes, command=False, safe=True)
+                    await self._run(self.safe_stop(slot, "deadman fired"))
                 await self._show_held(slot)
                 continue  # the writer's last result stands: safe values are not its command
             if not decision.writes and not decision.seq_advanced:
@@ -93,11 +167,12 @@ class Outputs:
                 if decision.writes:
                     self._limited.warning("command not delivered: device unreachable",
                                           key=("unreachable", slot.segment.name), segment=slot.segment.name,
-                                      fields=sorted(decision.writes))
+                                          fields=sorted(decision.writes))
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
+                slot.result = Result.DEVICE_ERROR  # unless the write says otherwise
                 try:
-                    slot.result = await self.write(slot, decision.writes, atomic=True)
+                    await self._run(self._command(slot, decision.writes))
                 except TransportError:
                     await self._guard(slot, slot.shm.report(decision.seq, Result.DEVICE_ERROR, Quality.COMM_LOST))
                     raise
@@ -108,56 +183,92 @@ class Outputs:
             slot.written = True  # the report carried the heartbeat
             await self._show_held(slot)
 
+    async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
+        slot.result = await self.write(slot, values, atomic=True)
+
+    async def safe_stop(self, slot: Slot, reason: str) -> None:
+        """The segment's safe values, then the protocol's halt (deadman, a lost command segment, a crash)."""
+        assert slot.tracker is not None
+        if safe := slot.tracker.safe_values():
+            await self.write(slot, safe, command=False, safe=True)
+        if self._halt is not None:
+            await self._halt(f"{slot.segment.name}: {reason}")
+
     async def write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
                     safe: bool = False) -> Result:
-        """Encode, range-check and write these fields in as few requests as possible; the worst outcome.
+        """Check and send these fields; the worst outcome.
 
-        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is written.
+        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is sent.
         A command block such as the HC10's (target, action, then the id that starts it) must never go out
         with a field missing: the device would act on what its registers held before. The tracker learns
         what the device now has (`settle`); `safe` values, once written, are what the device holds."""
         tracker = slot.tracker
         assert tracker is not None
-        words: dict[Any, int] = {}
+        parts: list[object] = []
         results: dict[str, Result] = {}
         refused: list[str] = []
         for name, value in values.items():
-            enc = encode(slot.segment.field(name), value)
-            results[name] = enc.result
-            if enc.result is Result.REFUSED:
+            prepared = self._wire.prepare(slot, name, value)
+            if prepared is None:
+                continue
+            result, reason, part = prepared
+            results[name] = result
+            if result is Result.REFUSED:
                 refused.append(name)
                 self._limited.warning("command refused", key=(slot.segment.name, name), segment=slot.segment.name,
-                                      field=name, reason=enc.reason)
+                                      field=name, reason=reason)
             else:
-                if enc.result is Result.CLAMPED:
+                if result is Result.CLAMPED:
                     self._stats.clamped += 1
-                words.update(enc.words)
+                parts.append(part)
         worst = max(results.values(), default=Result.APPLIED)
         if refused:
             self._stats.refused += 1
             for name in values if atomic else refused:
                 tracker.forget(name)  # never replayed after a reconnect either
             if atomic:
-                self._limited.warning("command refused whole: nothing written", key=("whole", slot.segment.name),
-                                      segment=slot.segment.name,
-                                  refused=refused, held_back=sorted(set(values) - set(refused)))
+                self._limited.warning("command refused whole: nothing sent", key=("whole", slot.segment.name),
+                                      segment=slot.segment.name, refused=refused,
+                                      held_back=sorted(set(values) - set(refused)))
                 return Result.REFUSED
-        if words:
-            batch = plan_writes(words, write_fc=self._device.write_fc)
-            try:
-                await self._send(batch)
-            except DeviceError as exc:
-                self._stats.device_errors += 1
-                self._limited.error("command failed", key=("failed", slot.segment.name), segment=slot.segment.name,
-                                error=str(exc))
-                tracker.settle(values, {}, command=command)
+        if parts:
+            sent = await self._send(slot, parts, values, command)
+            if sent is None:
                 return Result.DEVICE_ERROR
-            except TransportError:
-                tracker.settle(values, {}, command=command)
-                raise
-            self._stats.commands += 1
+            worst = max(worst, sent)
+            results = {n: max(r, sent) for n, r in results.items()}
         if safe:
-            tracker.applied_safe({n: v for n, v in values.items() if results[n] is not Result.REFUSED})
+            if worst in (Result.APPLIED, Result.CLAMPED):
+                tracker.applied_safe({n: v for n, v in values.items() if results.get(n) is not Result.REFUSED})
         else:
             tracker.settle(values, results, command=command)
         return worst
+
+    async def _send(self, slot: Slot, parts: Sequence[object], values: Mapping[str, Value],
+                    command: bool) -> Result | None:
+        """The wire's verdict on one command, counted; None (and nothing delivered) when it failed."""
+        tracker = slot.tracker
+        assert tracker is not None
+        try:
+            sent = await self._wire.send(slot, parts)
+        except DeviceError as exc:
+            self._stats.device_errors += 1
+            self._limited.error("command failed", key=("failed", slot.segment.name), segment=slot.segment.name,
+                                error=str(exc))
+            tracker.settle(values, {}, command=command)
+            return None
+        except GatewayError:
+            tracker.settle(values, {}, command=command)
+            raise
+        except Exception as exc:  # a driver bug costs this command, never the task or the deadman
+            self._stats.device_errors += 1
+            self._log.exception("driver failed on a command; treated as not delivered", segment=slot.segment.name,
+                                error=repr(exc))
+            tracker.settle(values, {}, command=command)
+            return None
+        self._stats.commands += 1
+        if sent is Result.REFUSED:
+            self._stats.refused += 1
+        elif sent is Result.CLAMPED:
+            self._stats.clamped += 1
+        return sent

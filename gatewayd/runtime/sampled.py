@@ -11,9 +11,10 @@ named commands. This task owns the rest, exactly as `DeviceTask` does for regist
 - Quality: GOOD on publish; STALE when a segment's newest sample outlives `stale_after` (checked by a watcher
   that sleeps until the earliest moment a sample could turn stale); COMM_LOST after three misses in a row
   (timeouts, bad frames), at once on a transport error or when the driver says so (heartbeat loss).
-- ROS -> device: command segments are looked at every cycle with the same `CommandTracker` rules as register
-  devices (writer sequence, once/level, deadman); values are range-checked here (gatewayd/codecs/limits.py),
-  one refused field refuses the whole command; on deadman expiry the safe values go out and `halt` is called.
+- ROS -> device: command segments are looked at every cycle by the same command path as register devices
+  (gatewayd/runtime/outputs.py with its `DriverWire`: `CommandTracker` rules, range checks by
+  gatewayd/codecs/limits.py, one refused field refuses the whole command); on deadman expiry or a lost command
+  segment the safe values go out and `halt` is called.
 - Start: the bus is opened (shared by the devices on it, with backoff), the driver started (boot, PDO
   configuration); after every (re)start, outputs are restored: constants, safe values, then the level commands
   of this run unless the deadman fired.
@@ -30,7 +31,6 @@ from typing import Any
 
 import structlog
 
-from gatewayd.codecs import limits
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
 from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
@@ -38,7 +38,7 @@ from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import LinkDown, Reconnecting
-from gatewayd.runtime.outputs import LOG_EVERY
+from gatewayd.runtime.outputs import LOG_EVERY, DriverWire, Outputs
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import SampleBus, SampleDriver
@@ -116,6 +116,8 @@ class SampleDeviceTask:
         self._guard = self._segments.guard
         self._lose = self._segments.lose
         self._grid = Grid(device.poll, self.stats)
+        self._outputs = Outputs(self._slots, self.stats, DriverWire(lambda: self._driver), self._guard, self._log,
+                                run=self._exchange, halt=self._halt)
 
     @property
     def slots(self) -> tuple[Slot, ...]:
@@ -334,26 +336,8 @@ class SampleDeviceTask:
     # -- ROS -> device ------------------------------------------------------------------------------------
 
     async def _restore_outputs(self) -> None:
-        """After a (re)start: constants, safe values, then this run's level commands unless the deadman fired.
-        What the device had from us before is unknown now: nothing counts as delivered until written again."""
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.tracker is None:
-                continue
-            slot.tracker.expire(now)
-            slot.tracker.invalidate()
-            if constants := slot.tracker.constants():
-                await self._write(slot, constants, command=False)
-            if safe := slot.tracker.safe_values():
-                await self._write(slot, safe, command=False, safe=True)
-            if replay := slot.tracker.replay_values():
-                await self._write(slot, replay)
-            await self._show_held(slot)
+        await self._outputs.restore()
         self._restore = False
-
-    async def _show_held(self, slot: Slot) -> None:
-        if slot.shm is not None and slot.tracker is not None:
-            await self._guard(slot, slot.shm.hold(slot.tracker.holding_safe))
 
     def outputs_dropped(self, reason: str) -> None:
         """The driver says the device no longer holds what it was sent (a drive halted, faulted, rebooted or was
@@ -366,122 +350,15 @@ class SampleDeviceTask:
                            reason=reason)
 
     async def _commands(self, *, online: bool) -> None:
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.tracker is None:
-                continue
-            snap = await self._guard(slot, slot.shm.read()) if slot.shm is not None else None
-            if snap is None:
-                if online and slot.tracker.segment_lost():
-                    self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
-                                    error=slot.error)
-                    await self._exchange(self._deadman(slot, slot.tracker.safe_values(), "unavailable"))
-                continue
-            assert slot.shm is not None  # a snapshot came from it
-            decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
-            if decision.fired:
-                self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
-                if online:
-                    await self._exchange(self._deadman(slot, decision.writes))
-                await self._show_held(slot)
-                continue
-            if not decision.writes and not decision.seq_advanced:
-                continue
-            if not online:
-                if decision.writes:
-                    self._limited.warning("command not delivered: device unreachable",
-                                          key=("unreachable", slot.segment.name), segment=slot.segment.name,
-                                      fields=sorted(decision.writes))
-                slot.result = Result.DEVICE_ERROR
-            elif decision.writes:
-                slot.result = Result.DEVICE_ERROR
-                await self._exchange(self._command(slot, decision.writes))
-            else:
-                slot.result = slot.tracker.standing_result()
-            quality = Quality.GOOD if online else Quality.COMM_LOST
-            await self._guard(slot, slot.shm.report(decision.seq, slot.result, quality))
-            slot.written = True
-            await self._show_held(slot)
+        await self._outputs.look(online=online)
 
-    async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
-        slot.result = await self._write(slot, values, atomic=True)
+    async def _halt(self, reason: str) -> None:
+        if self._driver is not None:
+            await self._driver.halt(reason)
 
-    async def _deadman(self, slot: Slot, safe: Mapping[str, Value], why: str = "fired") -> None:
-        assert slot.tracker is not None and self._driver is not None
-        if safe:
-            await self._write(slot, safe, command=False, safe=True)
-        await self._driver.halt(f"{slot.segment.name}: " + ("deadman fired" if why == "fired" else why))
-
-    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
+    async def _write(self, slot: Slot, values: Mapping[str, Value], *, command: bool = True,
                      safe: bool = False) -> Result:
-        """Range-check, then hand the values (by point key) to the driver; the worst outcome.
-
-        `atomic` (a writer's command): one refused field refuses the whole command, nothing of it is sent.
-        The tracker learns what the device now has; a command the driver refuses counts as refused."""
-        tracker = slot.tracker
-        assert tracker is not None
-        keyed: dict[str, Value] = {}
-        results: dict[str, Result] = {}
-        refused: list[str] = []
-        for name, value in values.items():
-            field = slot.segment.field(name)
-            if field.point is None:
-                continue
-            checked = limits.check(field, value)
-            results[name] = checked.result
-            if checked.result is Result.REFUSED or checked.value is None:
-                refused.append(name)
-                self._limited.warning("command refused", key=(slot.segment.name, name), segment=slot.segment.name,
-                                      field=name, reason=checked.reason)
-            else:
-                if checked.result is Result.CLAMPED:
-                    self.stats.clamped += 1
-                keyed[field.point.key] = checked.value
-        worst = max(results.values(), default=Result.APPLIED)
-        if refused:
-            self.stats.refused += 1
-            for name in values if atomic else refused:
-                tracker.forget(name)
-            if atomic:
-                self._limited.warning("command refused whole: nothing sent", key=("whole", slot.segment.name),
-                                      segment=slot.segment.name,
-                                  refused=refused)
-                return Result.REFUSED
-        if not keyed:
-            tracker.settle(values, results, command=command)
-            return worst
-        if self._driver is None:
-            tracker.settle(values, {}, command=command)
-            return Result.DEVICE_ERROR
-        try:
-            result = await self._driver.command(slot.segment.name, keyed)
-        except DeviceError as exc:
-            self.stats.device_errors += 1
-            self._limited.error("command failed", key=("failed", slot.segment.name), segment=slot.segment.name,
-                                error=str(exc))
-            tracker.settle(values, {}, command=command)
-            return Result.DEVICE_ERROR
-        except GatewayError:
-            tracker.settle(values, {}, command=command)
-            raise
-        except Exception as exc:  # a driver bug must cost this command, never the task or the deadman
-            self.stats.device_errors += 1
-            self._log.exception("driver failed on a command; treated as not delivered", segment=slot.segment.name,
-                                error=repr(exc))
-            tracker.settle(values, {}, command=command)
-            return Result.DEVICE_ERROR
-        self.stats.commands += 1
-        if result is Result.REFUSED:
-            self.stats.refused += 1
-        elif result is Result.CLAMPED:
-            self.stats.clamped += 1
-        outcome = max(worst, result)
-        if safe:
-            if outcome in (Result.APPLIED, Result.CLAMPED):
-                tracker.applied_safe({n: v for n, v in values.items() if results.get(n) is not Result.REFUSED})
-        else:
-            tracker.settle(values, {n: max(r, result) for n, r in results.items()}, command=command)
-        return outcome
+        return await self._outputs.write(slot, values, command=command, safe=safe)
 
     # -- stop ---------------------------------------------------------------------------------------------
 
