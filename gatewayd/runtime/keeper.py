@@ -27,6 +27,9 @@ from gatewayd.shm.segment import Segment as ShmSegment
 # Seconds between attempts to open a segment that failed (a name squatted in /dev/shm, a mode that locks us out):
 # the segment-check interval, so the segment is back within a second of the obstacle going.
 REOPEN_AFTER = 1.0
+# How often segments are checked for a peer's unlink, truncation or chmod (a stat and two fstats each): a
+# fast-polled device would otherwise spend a good part of its per-cycle cost on it.
+CHECK_EVERY = 0.25
 
 Observer = Callable[[ShmSegment], None]
 
@@ -46,6 +49,7 @@ class SegmentKeeper:
         self._settings = shm
         self.observer = observer
         self._log = log
+        self._checked_at = 0.0
 
     # -- opening and losing -------------------------------------------------------------------------------
 
@@ -98,10 +102,13 @@ class SegmentKeeper:
                 slot.shm, prev.shm = prev.shm, None
         return by_name
 
-    async def maintain(self, *, check: bool = True) -> None:
-        """Reopen failed segments when due; with `check`, look for a peer's unlink or truncation (re-created
-        command segments get a new baseline); seed a command segment this process just created."""
+    async def maintain(self) -> None:
+        """Reopen failed segments when due; every CHECK_EVERY, look for a peer's unlink, truncation or chmod
+        (re-created command segments get a new baseline); seed a command segment this process just created."""
         now = time.monotonic()
+        check = now - self._checked_at >= CHECK_EVERY
+        if check:
+            self._checked_at = now
         for slot in self.slots:
             if slot.shm is None and now - slot.failed_at >= REOPEN_AFTER:
                 self.open(slot)

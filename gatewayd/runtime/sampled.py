@@ -46,9 +46,6 @@ from gatewayd.types import SampleBus, SampleDriver
 log = structlog.get_logger()
 
 MISSES_FOR_COMM_LOST = 3  # consecutive timeouts / bad frames before the device counts as lost
-# How often segments are checked for a peer's unlink or truncation (a stat and two fstats each). Fast-polled
-# sample devices (a BMS at 10 Hz) would otherwise spend a good part of their per-cycle cost on it.
-CHECK_EVERY = 0.25
 PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
 
 
@@ -108,7 +105,6 @@ class SampleDeviceTask:
         self._background: set[asyncio.Task[None]] = set()
         self._pack_failed: set[int] = set()
         self._last_start = 0.0
-        self._checked_at = 0.0
         self.last_beat = time.monotonic()
         self._log = log.bind(device=device.name)
         self._limited = RateLimitedLog(self._log, LOG_EVERY)  # repeating command problems (outputs.py)
@@ -142,11 +138,7 @@ class SampleDeviceTask:
                 slot.tracker, slot.result = prev.tracker, prev.result
 
     async def _maintain(self) -> None:
-        now = time.monotonic()
-        check = now - self._checked_at >= CHECK_EVERY
-        if check:
-            self._checked_at = now
-        await self._segments.maintain(check=check)
+        await self._segments.maintain()
 
     # -- the Sink: what the driver calls, on the loop ----------------------------------------------------------
 
