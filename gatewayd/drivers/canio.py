@@ -156,7 +156,7 @@ def _raw(fd: int, baud: int | None) -> None:
     attrs[3] = 0  # lflag: no canonical mode, no echo, no signals
     speed = getattr(termios, f"B{baud}", SLCAN_BAUD) if baud else SLCAN_BAUD
     attrs[4] = attrs[5] = speed
-    attrs[6][termios.VMIN] = 0
+    attrs[6][termios.VMIN] = 1  # with 0, a read of an empty tty returns b"" (not EAGAIN): it would look closed
     attrs[6][termios.VTIME] = 0
     termios.tcsetattr(fd, termios.TCSANOW, attrs)
 
