@@ -39,6 +39,7 @@ import contextlib
 import importlib
 import os
 import random
+import select
 import shutil
 import statistics
 import subprocess
@@ -210,6 +211,18 @@ class SlcanSender:
         """The process has exited once joined."""
 
 
+def write_all(fd: int, data: bytes) -> None:
+    """All of `data` into `fd`, waiting for room when it is non-blocking (bounded: 10 s of a full pty)."""
+    for _ in range(10_000):
+        try:
+            data = data[os.write(fd, data) :]
+        except BlockingIOError:
+            select.select([], [fd], [], 0.001)
+        if not data:
+            return
+    raise TimeoutError("the pty stayed full")
+
+
 def slcan_sender_main(args: list[str]) -> int:
     """The sender process: pace the frames into the fd, then write their send times (int64s) to stdout."""
     master, frame_id, count, seed, first = (int(a) for a in args[:5])
@@ -229,7 +242,11 @@ def slcan_sender_main(args: list[str]) -> int:
         if wait > 0:
             time.sleep(wait)
         for line in lines[at : at + burst]:
-            write(master, line)  # blocking: a full pty makes the sender wait, never drops
+            try:
+                write(master, line)
+            except BlockingIOError:  # the bridge's master is non-blocking: wait for room, never drop
+                select.select([], [master], [], 1.0)
+                write_all(master, line)
             sent.append(now())
         due += step
     sys.stdout.buffer.write(sent.tobytes())
