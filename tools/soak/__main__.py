@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import shutil
 import signal
 import sys
 import tempfile
@@ -36,7 +37,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     span = parser.add_mutually_exclusive_group(required=True)
     span.add_argument("--minutes", type=float)
     span.add_argument("--seconds", type=float)
-    parser.add_argument("--out", type=Path, help="write the JSON summary here")
+    parser.add_argument("--out", type=Path, help="write the JSON summary here (and gatewayd's log beside it)")
     parser.add_argument("--map", type=Path, help="run this map as it is (default: a private copy of the demo map)")
     parser.add_argument("--daemon-arg", action="append", default=[], metavar="ARG",
                         help="add ARG to gatewayd's command line (repeatable), e.g. --daemon-arg=--loop=asyncio")
@@ -105,9 +106,11 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
                 for task in [*tasks, injecting]:
                     task.cancel()
                 watcher.close_all()
-            exit_code = s.daemon.returncode
+            exit_code = s.daemon.returncode  # before the stack stops it: None while it ran the whole time
             elapsed = time.monotonic() - started
-            log_tail = report.log_problems(s.log)
+        log_tail = report.log_problems(s.log)  # the whole log, the daemon's stopping lines included
+        if args.out is not None:
+            shutil.copyfile(s.log, args.out.with_suffix(".gatewayd.log"))
     summary = report.build(args, started_wall, elapsed, series, watcher, commander.stats, faults.outcomes,
                            exit_code, log_tail)
     summary["run_dir"] = tmp

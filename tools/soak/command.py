@@ -47,6 +47,7 @@ class CommandStats:
     answered: int = 0
     superseded: int = 0
     unanswered: list[int] = field(default_factory=list)
+    late: list[dict[str, Any]] = field(default_factory=list)  # answered (or passed over) after `timeout`
     write_errors: int = 0
     results: Counter[str] = field(default_factory=Counter)
     latencies: list[float] = field(default_factory=list)
@@ -60,7 +61,7 @@ class CommandStats:
         p99 = statistics.quantiles(lat, n=100)[98] if len(lat) >= 2 else (lat[0] if lat else None)
         return {
             "sent": self.sent, "answered": self.answered, "superseded": self.superseded,
-            "unanswered": len(self.unanswered), "unanswered_seqs": self.unanswered[:20],
+            "unanswered": len(self.unanswered), "unanswered_seqs": self.unanswered[:20], "late": self.late[:20],
             "write_errors": self.write_errors, "results": dict(self.results),
             "latency_ms": {"median": _ms(statistics.median(lat)) if lat else None, "p99": _ms(p99),
                            "max": _ms(lat[-1]) if lat else None},
@@ -100,6 +101,8 @@ class Commander:
         self.timeout = timeout
         self.stats = CommandStats()
         self._pending: dict[int, Sent] = {}
+        self._overdue: dict[int, Sent] = {}  # past `timeout`, still looked for: answered late, or never
+        self.started = time.monotonic()
         self._peer = Peer(self.segment.name, layout_of(self.segment), write=True)
 
     async def run(self, stop: asyncio.Event) -> None:
@@ -149,6 +152,7 @@ class Commander:
             return
         now = time.monotonic()
         applied = meta.applied_seq
+        self._late(applied, now, meta.result.name)
         sent = self._pending.pop(applied, None)
         for seq in [s for s in self._pending if s < applied]:
             del self._pending[seq]
@@ -179,5 +183,13 @@ class Commander:
 
     def _expire(self, now: float) -> None:
         for seq in [s for s, c in self._pending.items() if now - c.at > self.timeout]:
-            del self._pending[seq]
+            self._overdue[seq] = self._pending.pop(seq)
             self.stats.unanswered.append(seq)
+
+    def _late(self, applied: int, now: float, result: str) -> None:
+        """An overdue command answered after all (or passed over): still unanswered in time, but noted so."""
+        for seq in [s for s in self._overdue if s <= applied]:
+            sent = self._overdue.pop(seq)
+            self.stats.late.append({"seq": seq, "sent_at_s": round(sent.at - self.started, 2),
+                                    "answered": seq == applied, "result": result if seq == applied else None,
+                                    "after_s": round(now - sent.at, 3)})

@@ -19,6 +19,7 @@ class ProcSample:
     rss_kb: int
     fds: int
     cpu_s: float
+    load1: float = 0.0  # the machine's 1-minute load average then
 
 
 def sample(pid: int, now: float) -> ProcSample:
@@ -32,7 +33,7 @@ def sample(pid: int, now: float) -> ProcSample:
     # Fields after the parenthesised command name: utime and stime are the 12th and 13th (stat(5) 14 and 15).
     stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     cpu = (int(stat[11]) + int(stat[12])) / CLK_TCK
-    return ProcSample(now, rss, fds, cpu)
+    return ProcSample(now, rss, fds, cpu, os.getloadavg()[0])
 
 
 @dataclass
@@ -73,6 +74,10 @@ class ProcSeries:
                        "max": round(max(s.rss_kb for s in self.samples) / 1024, 2),
                        "growth": round((rss1 - rss0) / 1024, 2)},
             "fds": {"start": fd0, "end": fd1, "max": max(s.fds for s in self.samples), "growth": fd1 - fd0},
+            "loadavg_1min": {"median": round(statistics.median(s.load1 for s in self.samples), 2),
+                             "max": round(max(s.load1 for s in self.samples), 2)},
+            "max_sample_interval_s": round(max((b.t - a.t for a, b in zip(self.samples, self.samples[1:],
+                                                                           strict=False)), default=0.0), 3),
             "cpu_percent": {
                 "mean": round(100.0 * (last.cpu_s - first.cpu_s) / span, 2) if span > 0 else None,
                 "median": round(statistics.median(cpu), 2) if cpu else None,

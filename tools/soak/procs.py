@@ -17,6 +17,7 @@ import sys
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 from gatewayd.config import load
 from gatewayd.ctl.control_client import request
@@ -43,7 +44,7 @@ class Stack:
 async def _spawn(run: Path, name: str, *args: str, env: dict[str, str] | None = None) -> asyncio.subprocess.Process:
     """`python args...` from the repo in its own session (a Ctrl-C at the terminal reaches only the soak, which
     then stops its children in order), stdout and stderr to run/NAME.log unless a pipe is asked for."""
-    out: int | object = asyncio.subprocess.PIPE
+    out: int | IO[bytes] = asyncio.subprocess.PIPE
     if name != "sim":
         out = open(run / f"{name}.log", "wb")  # noqa: SIM115 - the child holds it; closed with the run folder
     return await asyncio.create_subprocess_exec(

@@ -24,11 +24,14 @@ from tools.soak.faults import Outcome
 from tools.soak.probes import ProcSeries
 from tools.soak.watch import Watcher
 
+KEEP = ("timestamp", "level", "event", "device", "segment", "bus", "field", "error", "code")  # of a log entry
+
 
 def log_problems(log: Path) -> dict[str, Any]:
     """`level event` -> count of the daemon's warning and error lines (JSON log), and the first non-JSON lines."""
     counts: Counter[str] = Counter()
     other: list[str] = []
+    first: list[dict[str, Any]] = []
     try:
         lines = log.read_bytes().splitlines()
     except OSError:
@@ -44,7 +47,9 @@ def log_problems(log: Path) -> dict[str, Any]:
         level = str(entry.get("level", "")) if isinstance(entry, dict) else ""
         if level in ("warning", "error", "critical"):
             counts[f"{level} {entry.get('event')}"] += 1
-    return {"counts": dict(counts), "non_json": other} if counts else {}
+            if len(first) < 40:
+                first.append({k: entry[k] for k in KEEP if k in entry})
+    return {"counts": dict(counts), "non_json": other, "first": first} if counts else {}
 
 
 def _failures(args: argparse.Namespace, s: dict[str, Any]) -> list[str]:

@@ -53,12 +53,13 @@ class SegWatch:
     stale_reads: int = 0
     drops: int = 0
     good: bool = False
+    stale_at: list[float] = field(default_factory=list)  # s into the soak of the first stale reads
 
     def as_json(self) -> dict[str, Any]:
         return {"stale_after_s": self.stale_after, "reads": self.reads, "samples": self.samples,
                 "published": self.published, "max_age_s": round(self.max_age, 4), "stale_reads": self.stale_reads,
                 "quality_drops": self.drops, "seq_backwards": self.backwards, "pid_changes": self.pid_changes,
-                "read_errors": self.read_errors}
+                "read_errors": self.read_errors, "stale_at_s": self.stale_at}
 
 
 class Watcher:
@@ -70,6 +71,7 @@ class Watcher:
             if seg.direction is Direction.TO_ROS:
                 self.segments[seg.name] = SegWatch(Peer(seg.name, layout_of(seg)), device.stale_after(seg))
         self._windows: list[Window] = []
+        self.started = time.monotonic()
 
     @property
     def stale_after(self) -> dict[str, float]:
@@ -117,6 +119,8 @@ class Watcher:
         w.max_age = max(w.max_age, age)
         if age > w.stale_after:
             w.stale_reads += 1
+            if len(w.stale_at) < 20:
+                w.stale_at.append(round(time.monotonic() - self.started, 2))
         dropped = w.good and quality is not Quality.GOOD
         w.good = quality is Quality.GOOD
         if dropped:
