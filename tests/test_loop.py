@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from gatewayd.ctl.dump import print_status
+from gatewayd.model import Table
 from tests.rig import REPO, Rig, until
 from tools.sim.server import SimServer
 
@@ -117,3 +118,47 @@ def test_uvloop_asked_for_but_missing_exits_64_and_says_why(tmp_path) -> None:
     assert "--loop uvloop: uvloop cannot be imported (uvloop hidden by the test" in done.stderr
     assert "--loop asyncio" in done.stderr
     assert not Path(rig.socket).exists()
+
+
+IP_MAP = """
+gateway:
+  shm: {{mode: "0660", group: null}}
+buses:
+  link: {{kind: {kind}, host: 127.0.0.1, port: {port}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+devices:
+  meter:
+    bus: link
+    unit_id: 1
+    poll: 50ms
+    segments:
+      meter_{sfx}:
+        direction: to_ros
+        fields:
+          energy: {{type: UINT, from: {{holding: 3}}}}
+"""
+
+# uvloop's transports are not asyncio.Transport instances (uvloop.loop.TCPTransport derives from its own
+# UVStream only), and gatewayd/drivers/modbus_rtu_tcp.py asserts one in connection_made: the assertion goes
+# to the loop's exception handler, the transport is never kept, every request is "connection lost".
+RTU_TCP_ON_UVLOOP = pytest.mark.xfail(strict=True, reason="modbus_rtu_tcp.py _Stream.connection_made asserts "
+                                      "isinstance(transport, asyncio.Transport), false for uvloop's transports")
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize(("kind", "loop"), [
+    ("modbus_rtu_over_tcp", "asyncio"),
+    pytest.param("modbus_rtu_over_tcp", "uvloop", marks=RTU_TCP_ON_UVLOOP),
+    ("modbus_udp", "asyncio"),
+    ("modbus_udp", "uvloop"),
+])
+async def test_ip_transports_poll_on_both_loops(tmp_path, monkeypatch, kind, loop) -> None:
+    """The drivers on asyncio transports of their own (RTU over TCP, UDP) poll on either loop."""
+    from tools.sim.rtu_pymodbus import RtuOverTcpServer, UdpServer
+
+    monkeypatch.setenv("GATEWAYD_TEST_LOOP", loop)
+    sim = RtuOverTcpServer(units=(1,), size=16) if kind == "modbus_rtu_over_tcp" else UdpServer(units=(1,), size=16)
+    async with sim, Rig(tmp_path, IP_MAP, kind=kind, port=sim.port) as rig:
+        await sim.set_words(Table.HOLDING, 3, [4321])
+        await until(lambda: rig.segment("meter", "meter")["fields"]["energy"]["value"] == 4321, 10.0,
+                    f"a poll over {kind}")
+        assert (await rig.status())["loop"] == loop
