@@ -26,6 +26,7 @@ from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Tabl
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.runtime.outputs import Outputs, RegisterWire
+from gatewayd.runtime.scheduler import Scheduler
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 
 log = structlog.get_logger()
@@ -38,7 +39,7 @@ class DeviceTask:
     """Owns one device's segments and runs its poll loop at a fixed period without drift."""
 
     def __init__(self, device: Device, link: BusLink, shm: ShmSettings, timeout: float,
-                 observer: Observer | None = None) -> None:
+                 observer: Observer | None = None, scheduler: Scheduler | None = None) -> None:
         self.device = device
         self.observer = observer  # told of every to_ros update (gatewayd.shm.segment.Segment.observer)
         self.link = link
@@ -66,7 +67,7 @@ class DeviceTask:
         self._restorer_seen: dict[tuple[str, str], bool] = {}
         self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
         self._guard = self._segments.guard
-        self._grid = Grid(device.poll, self.stats)
+        self._grid = Grid(device.poll, self.stats, scheduler, align=link.arbiter is None)
         self._outputs = Outputs(self._slots, self.stats, RegisterWire(device, self._send), self._guard, self._log)
 
     @property
@@ -110,11 +111,11 @@ class DeviceTask:
     async def run(self) -> None:
         """Poll at `device.poll` on a fixed grid: a late cycle skips missed slots, it never drifts."""
         with structlog.contextvars.bound_contextvars(device=self.device.name):
-            watcher = asyncio.create_task(self._segments.watch_freshness(), name=f"fresh:{self.device.name}")
+            self._segments.start_freshness(self._grid.scheduler, slack=self.device.poll)
             try:
                 await self._grid.run(lambda due: self.cycle(deadline=due))
             finally:
-                watcher.cancel()
+                self._segments.stop_freshness()
 
     async def cycle(self, deadline: float | None = None) -> None:
         """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried.

@@ -17,6 +17,7 @@ from gatewayd.runtime.device import DeviceTask
 from gatewayd.runtime.keeper import Observer
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.sampled import SampleDeviceTask, SampleLink
+from gatewayd.runtime.scheduler import Scheduler
 from gatewayd.types import RegisterDriver, SampleBus
 
 log = structlog.get_logger()
@@ -54,6 +55,7 @@ class Gateway:
         self._links: dict[str, Link] = {}
         self._tasks: dict[str, Task] = {}
         self._runners: dict[str, asyncio.Task[None]] = {}
+        self._scheduler = Scheduler()  # one timer for every device's poll slots and freshness deadlines
         self.started_at = time.monotonic()
 
     # -- lifecycle ----------------------------------------------------------------------------------------
@@ -78,11 +80,11 @@ class Gateway:
         link = self._link(bus)
         task: Task
         if isinstance(link, BusLink):
-            task = DeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer)
+            task = DeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer, self._scheduler)
             if isinstance(old, DeviceTask):
                 task.adopt(old)
         else:
-            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer)
+            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer, self._scheduler)
             if isinstance(old, SampleDeviceTask):
                 task.adopt(old)
         task.open_segments()
@@ -218,6 +220,7 @@ class Gateway:
         return {
             "map": str(self.config.path),
             "uptime_s": round(time.monotonic() - self.started_at, 1),
+            "timer_wakeups": self._scheduler.wakeups,
             "summary": self.summary(),
             "buses": {n: self._bus_status(link) for n, link in self._links.items()},
             "devices": {n: t.status() for n, t in self._tasks.items()},

@@ -4,8 +4,8 @@ Both device tasks — register devices (runtime/device.py) and devices whose dri
 (runtime/sampled.py) — hold one `SegmentKeeper` over their slots. It opens every segment (one that fails is
 reported and retried every REOPEN_AFTER seconds; the rest carry on), checks them for a peer's unlink or
 truncation (a re-created command segment gets a new baseline; a fresh one is seeded with the safe values),
-contains segment errors (`guard`), marks to_ros segments STALE when a sample outlives `stale_after` (a watcher
-that sleeps until the earliest moment one could), heartbeats what a cycle left untouched, and closes them.
+contains segment errors (`guard`), marks to_ros segments STALE when a sample outlives `stale_after` (a
+scheduler entry at the earliest moment one could), heartbeats what a cycle left untouched, and closes them.
 `Grid` is the fixed-period loop both tasks cycle on.
 """
 
@@ -21,6 +21,7 @@ import structlog
 
 from gatewayd.errors import SegmentError
 from gatewayd.model import Device, Direction, Quality, ShmSettings
+from gatewayd.runtime.scheduler import Entry, Scheduler
 from gatewayd.runtime.slots import DeviceStats, Slot
 from gatewayd.shm.segment import Segment as ShmSegment
 
@@ -50,6 +51,9 @@ class SegmentKeeper:
         self.observer = observer
         self._log = log
         self._checked_at = 0.0
+        self._fresh: tuple[Scheduler, dict[str, float], float] | None = None
+        self._fresh_entry: Entry | None = None
+        self._marking: set[asyncio.Task[None]] = set()
 
     # -- opening and losing -------------------------------------------------------------------------------
 
@@ -149,19 +153,36 @@ class SegmentKeeper:
             elif not written:
                 await self.guard(slot, slot.shm.heartbeat())
 
-    async def watch_freshness(self) -> None:
-        """Mark a to_ros segment STALE as soon as its sample outlives stale_after, even mid-cycle; sleeps until
-        the earliest moment a GOOD sample could turn stale, so a healthy device costs one wake-up per stale_after."""
+    def start_freshness(self, scheduler: Scheduler, slack: float) -> None:
+        """Mark a to_ros segment STALE as soon as its sample outlives stale_after, even mid-cycle (a read stuck
+        in its timeout): one scheduler entry at the earliest moment a GOOD sample could turn stale, served up to
+        `slack` (the device's poll period) late so that it rides along the device's own next poll slot."""
         limits = {s.name: self.device.stale_after(s) for s in self.device.segments if s.direction is Direction.TO_ROS}
         if not limits:
             return
-        shortest = min(limits.values())
-        while True:
-            now = time.monotonic()
-            due = [slot.last_good + limits[slot.segment.name] for slot in self.slots
-                   if slot.quality is Quality.GOOD and slot.segment.name in limits]
-            await asyncio.sleep(max(0.005, min(due) - now + 0.001) if due else shortest)
-            await self.mark_stale(time.monotonic())
+        self._fresh = (scheduler, limits, slack)
+        self._fresh_entry = scheduler.at(scheduler.time() + min(limits.values()), self._fresh_check, slack=slack)
+
+    def stop_freshness(self) -> None:
+        """The task stops: no more freshness checks."""
+        if self._fresh_entry is not None:
+            self._fresh_entry.cancel()
+        self._fresh = self._fresh_entry = None
+
+    def _fresh_check(self) -> None:
+        if self._fresh is None:
+            return
+        scheduler, limits, slack = self._fresh
+        now = time.monotonic()
+        due = [slot.last_good + limits[slot.segment.name] for slot in self.slots
+               if slot.quality is Quality.GOOD and slot.segment.name in limits]
+        if any(d < now for d in due):  # rare (a stuck cycle): the marking takes the semaphores, so in a task
+            task = asyncio.get_running_loop().create_task(self.mark_stale(now))
+            self._marking.add(task)
+            task.add_done_callback(self._marking.discard)
+        later = [d for d in due if d >= now]
+        wait = max(0.005, min(later) - now + 0.001) if later else min(limits.values())
+        self._fresh_entry = scheduler.at(scheduler.time() + wait, self._fresh_check, slack=slack)
 
     async def mark_stale(self, now: float) -> None:
         """STALE on every GOOD to_ros segment whose newest sample is older than its stale_after."""
@@ -195,17 +216,33 @@ class SegmentKeeper:
 
 
 class Grid:
-    """The fixed-period loop a device task cycles on: a late cycle skips the slots it missed, never drifts."""
+    """The fixed-period loop a device task cycles on: a late cycle skips the slots it missed, never drifts.
 
-    def __init__(self, period: float, stats: DeviceStats) -> None:
+    Slots are multiples of the period on the loop's clock (the first cycle runs at once), so every device of
+    one period, and every other slot of a device at twice that, wakes the loop at the same instant through
+    the Gateway's one Scheduler. Not with `align=False`: devices sharing an arbitrated serial line keep the
+    phase of their start, since aligned slots would phase-lock a fast device's polls onto a slow device's
+    long transactions (each would then cost the fast one a slot)."""
+
+    def __init__(self, period: float, stats: DeviceStats, scheduler: Scheduler | None = None, *,
+                 align: bool = True) -> None:
         self.period = period
         self._stats = stats
+        self._scheduler = scheduler
+        self._align = align
         self._stop = asyncio.Event()
         self._waker: asyncio.Future[None] | None = None
 
     @property
     def stopping(self) -> bool:
         return self._stop.is_set()
+
+    @property
+    def scheduler(self) -> Scheduler:
+        """The scheduler this grid sleeps on (its own when the task was built without the Gateway's)."""
+        if self._scheduler is None:
+            self._scheduler = Scheduler()
+        return self._scheduler
 
     def request_stop(self) -> None:
         """Finish the current cycle, then return from run()."""
@@ -215,26 +252,28 @@ class Grid:
 
     async def run(self, cycle: Callable[[float], Awaitable[None]]) -> None:
         """Call `cycle(next_due)` every period until a stop is requested (next_due: loop time of the next)."""
-        loop = asyncio.get_running_loop()
+        scheduler = self.scheduler
         period = self.period
-        due = loop.time()
+        start = scheduler.time()
+        due = math.floor(start / period) * period if self._align else start
+        first = True
         while not self._stop.is_set():
-            await cycle(due + period)
+            await cycle(due + period if not first else start + period)
             due += period
-            now = loop.time()
+            now = scheduler.time()
             if due <= now:
                 missed = math.floor((now - due) / period) + 1
-                self._stats.overruns += missed
+                if not first:  # the first slot after an aligned start may be short: not an overrun
+                    self._stats.overruns += missed
                 due += missed * period
-            await self._sleep(loop, due - now)
+            first = False
+            await self._sleep(scheduler, due)
 
-    async def _sleep(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
-        """Until the next slot of the grid, or a stop request (a timer and a future: no task per cycle)."""
-        waker: asyncio.Future[None] = loop.create_future()
+    async def _sleep(self, scheduler: Scheduler, due: float) -> None:
+        """Until the slot at `due`, or a stop request."""
+        waker = scheduler.sleep_until(due)
         self._waker = waker
-        timer = loop.call_later(delay, _wake, waker)
         try:
             await waker
         finally:
-            timer.cancel()
             self._waker = None

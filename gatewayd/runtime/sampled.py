@@ -39,6 +39,7 @@ from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import LinkDown, Reconnecting
 from gatewayd.runtime.outputs import LOG_EVERY, DriverWire, Outputs
+from gatewayd.runtime.scheduler import Scheduler
 from gatewayd.runtime.slots import DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import SampleBus, SampleDriver
@@ -73,7 +74,7 @@ class SampleDeviceTask:
     """Owns one non-register device's segments, its driver's lifecycle and its command segments."""
 
     def __init__(self, device: Device, link: SampleLink, shm: ShmSettings, timeout: float,
-                 observer: Observer | None = None) -> None:
+                 observer: Observer | None = None, scheduler: Scheduler | None = None) -> None:
         self.device = device
         self.observer = observer  # told of every to_ros update (gatewayd.shm.segment.Segment.observer)
         self.link = link
@@ -111,7 +112,7 @@ class SampleDeviceTask:
         self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
         self._guard = self._segments.guard
         self._lose = self._segments.lose
-        self._grid = Grid(device.poll, self.stats)
+        self._grid = Grid(device.poll, self.stats, scheduler)
         self._outputs = Outputs(self._slots, self.stats, DriverWire(lambda: self._driver), self._guard, self._log,
                                 run=self._exchange, halt=self._halt)
 
@@ -231,11 +232,11 @@ class SampleDeviceTask:
     async def run(self) -> None:
         """Cycle at `device.poll` on a fixed grid; a watcher marks samples STALE in between."""
         with structlog.contextvars.bound_contextvars(device=self.device.name):
-            watcher = asyncio.create_task(self._segments.watch_freshness(), name=f"fresh:{self.device.name}")
+            self._segments.start_freshness(self._grid.scheduler, slack=self.device.poll)
             try:
                 await self._grid.run(lambda _due: self.cycle())
             finally:
-                watcher.cancel()
+                self._segments.stop_freshness()
 
     async def cycle(self) -> None:
         """One cycle: segments checked, driver started if needed, outputs restored if due, the driver's
