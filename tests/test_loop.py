@@ -137,17 +137,10 @@ devices:
           energy: {{type: UINT, from: {{holding: 3}}}}
 """
 
-# uvloop's transports are not asyncio.Transport instances (uvloop.loop.TCPTransport derives from its own
-# UVStream only), and gatewayd/drivers/modbus_rtu_tcp.py asserts one in connection_made: the assertion goes
-# to the loop's exception handler, the transport is never kept, every request is "connection lost".
-RTU_TCP_ON_UVLOOP = pytest.mark.xfail(strict=True, reason="modbus_rtu_tcp.py _Stream.connection_made asserts "
-                                      "isinstance(transport, asyncio.Transport), false for uvloop's transports")
-
-
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize(("kind", "loop"), [
     ("modbus_rtu_over_tcp", "asyncio"),
-    pytest.param("modbus_rtu_over_tcp", "uvloop", marks=RTU_TCP_ON_UVLOOP),
+    ("modbus_rtu_over_tcp", "uvloop"),  # uvloop's transports are no asyncio.Transport: the driver casts
     ("modbus_udp", "asyncio"),
     ("modbus_udp", "uvloop"),
 ])
