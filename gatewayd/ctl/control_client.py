@@ -27,7 +27,7 @@ async def request(path: str, cmd: str, timeout: float = 2.0, **args: Any) -> dic
         try:
             async with asyncio.timeout_at(deadline):
                 return await _once(path, line)
-        except (ConnectionResetError, BrokenPipeError) as exc:
+        except (ConnectionResetError, BrokenPipeError, BlockingIOError) as exc:  # uvloop: EAGAIN on a full queue
             if loop.time() + RETRY >= deadline:
                 raise ControlBusy(f"{path}: the daemon's queue of clients stayed full ({exc})") from exc
         await asyncio.sleep(RETRY)
