@@ -218,6 +218,22 @@ async def test_client_write_advances_writer_seq_and_sees_report(name: str) -> No
     seg.close()
 
 
+async def test_client_write_wraps_the_writer_seq_at_2_64(name: str) -> None:
+    """A writer_seq of 2**64 - 1 wraps to 0 on the next write, as a C uint64 does (it raised struct.error), and
+    the daemon takes the wrapped sequence as an advance."""
+    seg = opened(CMD, name)
+    meta = os.open(f"/dev/shm/{sidecar.name_of(name)}", os.O_RDWR)
+    try:
+        os.pwrite(meta, sidecar.pack_writer(os.getpid(), 2**64 - 1, 1), sidecar.WRITER_OFFSET)
+    finally:
+        os.close(meta)
+    assert (await seg.read()).writer_seq == 2**64 - 1
+    assert client.write(name, seg.layout, {"setpoint": 1.5}) == 0
+    snap = await seg.read()
+    assert snap.writer_seq == 0 and seg.layout.unpack(snap.data)["setpoint"] == 1.5
+    seg.close()
+
+
 def test_client_refuses_a_layout_the_daemon_does_not_run(name: str) -> None:
     """Writing with a map whose struct differs from the running daemon's is refused before any byte changes."""
     seg = opened(CMD, name)
