@@ -139,7 +139,7 @@ async def test_late_reply_is_dropped_without_reconnect(pair: tuple[str, SimServe
 async def test_server_restart_is_transport_error_then_reconnects(pair: tuple[str, SimServer, RegisterDriver]) -> None:
     """The server going away is a TransportError (not a timeout) and `connected` False; once it is back,
     connect() works again and the tables are as they were."""
-    _, sim, driver = pair
+    transport, sim, driver = pair
     await sim.set_words(H, 0, [99])
     await sim.stop()
     with pytest.raises(TransportError) as caught:
@@ -148,7 +148,14 @@ async def test_server_restart_is_transport_error_then_reconnects(pair: tuple[str
     assert not driver.connected
     await sim.start()
     await driver.connect()
-    assert await words(driver, H, 0, 1) == [99]
+    for attempt in range(5):  # UDP: a datagram to a server still binding is lost, a miss (as in the daemon)
+        try:
+            assert await words(driver, H, 0, 1) == [99]
+            break
+        except DeviceTimeout:
+            if transport != "udp" or attempt == 4:
+                raise
+    assert driver.connected
 
 
 async def test_two_unit_ids_on_one_connection(pair: tuple[str, SimServer, RegisterDriver]) -> None:
