@@ -1,0 +1,153 @@
+"""The robot: gatewayd's CPU share and wake-ups on the whole demo map, against an earlier checkout in one run.
+
+    python -m tools.bench.robot [--base REV] [--seconds 30] [--reps 3]
+
+The demo's simulators as `make demo` starts them (tools/bench/loops.py: Modbus TCP conveyor and HC10, the
+RS-485 line on a pty, both CANopen wheel drives behind one slcan pty, the JBD BMS on a pty), a copy of
+etc/gatewayd.yaml on them, a held conveyor setpoint and the wheels enabled and driven at 0.2 m/s. Per
+repetition the daemon of each checkout gets a fresh start on the same simulators: this one (its default
+loop), and REV (default: the last commit before the board-budget work, 20fec2a) checked out beside it with
+`git worktree` and run from there with this venv. Once every device is GOOD and warm, the window opens: CPU
+time of the process (all threads) and its context switches (voluntary + involuntary, /proc/PID/status: each
+is the process blocking or being preempted, i.e. a wake-up) over the window. Repetitions interleave the two
+checkouts, alternating which goes first. Target (issue 11): <= 0.3x the earlier code's CPU.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from gatewayd.config import load
+from gatewayd.ctl.control_client import request
+from gatewayd.shm.client import unlink
+from tools.bench.common import REPO, Figure, Stat, child, cpu_ns, ratios, read_line, standalone, stop, suffix, until
+from tools.bench.loops import WARMUP_POLLS, _enable_wheels, _segment
+from tools.bench.rss import demo_copy, start_sims
+
+BASE = "20fec2a"  # main before this round's board-budget work (issue 11)
+
+
+def switches(pid: int) -> int:
+    """Voluntary plus involuntary context switches of every thread of process `pid` so far."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            for line in (task / "status").read_text().splitlines():
+                if line.startswith(("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")):
+                    total += int(line.split()[1])
+    return total
+
+
+async def measure(tmp: Path, ports: dict[str, int], checkout: Path, seconds: float) -> tuple[float, float]:
+    """(% of a CPU, wake-ups per second) of the daemon of `checkout` on a demo copy."""
+    sfx = suffix()
+    map_path = tmp / f"{sfx}.yaml"
+    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp))
+    config = load(map_path)
+    socket = str(tmp / f"{sfx}.sock")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(checkout), "STATE_DIRECTORY": str(tmp)}
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(map_path), "--control-socket", socket,
+        "--log", "json", cwd=checkout, env=env, stdin=asyncio.subprocess.DEVNULL,
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL)
+    try:
+        async def status() -> dict[str, Any]:
+            if proc.returncode is not None:
+                raise RuntimeError(f"gatewayd of {checkout} exited {proc.returncode}")
+            reply: dict[str, Any] = (await request(socket, "status"))["status"]
+            return reply
+
+        async def answering() -> bool:
+            return bool(await status())
+
+        await until(answering, 60.0, "gatewayd to answer")
+        await _enable_wheels(map_path, _segment(config, "wheel", "_ctl"))
+        holds = (("write", _segment(config, "conveyor_cmd"), "speed_setpoint=1.2", "--hold"),
+                 ("write", _segment(config, "wheel", "_cmd"), "linear=0.2", "angular=0.0", "--hold"))
+        async with contextlib.AsyncExitStack() as stack:
+            for hold in holds:
+                await stack.enter_async_context(
+                    child("-m", "gatewayd.ctl.main", "--config", str(map_path), *hold,
+                          stdout=asyncio.subprocess.DEVNULL))
+
+            async def warm() -> bool:
+                devices = (await status())["devices"]
+                return all(d["polls"] >= WARMUP_POLLS and d["state"] == "GOOD" for d in devices.values())
+
+            await until(warm, 60.0, "every demo device GOOD")
+            cpu0, sw0, wall0 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
+            await asyncio.sleep(seconds)  # the window: the daemon runs, we only read its counters
+            cpu1, sw1, wall1 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
+            await status()  # still alive at the end of the window
+        wall = wall1 - wall0
+        return (cpu1 - cpu0) / 1e9 / wall * 100, (sw1 - sw0) / wall
+    finally:
+        await stop(proc)
+        for _, segment in config.segments():
+            unlink(segment.name)
+
+
+async def run_robot(base: str, seconds: float, reps: int) -> list[Figure]:
+    """The benchmark: one set of simulators, reps x (the base's daemon, ours), interleaved."""
+    cpu: dict[str, list[float]] = {"base": [], "ours": []}
+    wakes: dict[str, list[float]] = {"base": [], "ours": []}
+    with tempfile.TemporaryDirectory(prefix="gatewayd-bench-robot-") as tmpdir:
+        tmp = Path(tmpdir)
+        worktree = tmp / "base"
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-q", str(worktree), base],
+                       check=True, capture_output=True)
+        try:
+            checkouts = {"base": worktree, "ours": REPO}
+            async with (
+                child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", str(tmp / "rs485"))
+                as sims,
+                child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
+                child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms"), "--speed", "60")
+                as bms,
+            ):
+                ports = await start_sims(sims)
+                for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
+                    while await read_line(proc, 30.0, what) != "ready":
+                        pass
+                for rep in range(reps):
+                    for name in ("base", "ours") if rep % 2 == 0 else ("ours", "base"):
+                        share, rate = await measure(tmp, ports, checkouts[name], seconds)
+                        cpu[name].append(share)
+                        wakes[name].append(rate)
+                        print(f"  rep {rep + 1} {name}: {share:.2f} % of a CPU, {rate:.0f} wake-ups/s over "
+                              f"{seconds:g} s", file=sys.stderr, flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(worktree)],
+                           check=False, capture_output=True)
+    ratio = ratios(cpu["ours"], cpu["base"])
+    note = f"against {base} in the same run; runs: ours {[round(x, 2) for x in cpu['ours']]}, " \
+           f"base {[round(x, 2) for x in cpu['base']]}"
+    return [
+        Figure("robot", f"gatewayd CPU, whole demo map ({seconds:g} s windows)", "% of a CPU", Stat.of(cpu["ours"]),
+               Stat.of(cpu["base"]), base, ratio, target="<= 0.3x", met=ratio.median <= 0.3, note=note),
+        Figure("robot", "gatewayd wake-ups (context switches)", "/s", Stat.of(wakes["ours"]), Stat.of(wakes["base"]),
+               base, ratios(wakes["ours"], wakes["base"])),
+    ]
+
+
+async def run(quick: bool) -> list[Figure]:
+    """`--quick`: one 5 s window each; else the command line's (default 3 x 30 s against BASE)."""
+    argv = sys.argv[1:]
+    base = argv[argv.index("--base") + 1] if "--base" in argv else BASE
+    if quick:
+        return await run_robot(base, 5.0, 1)
+    seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 30.0
+    reps = int(argv[argv.index("--reps") + 1]) if "--reps" in argv else 3
+    return await run_robot(base, seconds, reps)
+
+
+if __name__ == "__main__":
+    standalone(run)
