@@ -17,6 +17,9 @@ Pure functions, no IO.
 
 from __future__ import annotations
 
+import functools
+import struct
+
 from gatewayd.codecs.modbus import (
     MAX_READ_BITS,
     MAX_READ_REGISTERS,
@@ -133,10 +136,16 @@ def read_values(request: ReadRequest, reply: bytes) -> tuple[int, ...]:
     size = (request.count + 7) // 8 if request.table.is_bits else 2 * request.count
     if len(reply) < 2 or reply[1] != size or len(reply) != 2 + size:
         raise BadReply(f"{len(reply) - 2} data bytes (byte count {reply[1] if len(reply) > 1 else None}), not {size}")
-    data = reply[2:]
     if request.table.is_bits:
+        data = reply[2:]
         return tuple((data[i // 8] >> (i % 8)) & 1 for i in range(request.count))
-    return tuple(int.from_bytes(data[i : i + 2], "big") for i in range(0, size, 2))
+    return _words(request.count).unpack_from(reply, 2)
+
+
+@functools.lru_cache(maxsize=256)
+def _words(count: int) -> struct.Struct:
+    """Big-endian unsigned 16-bit words, `count` of them: one struct call per reply instead of one per word."""
+    return struct.Struct(f">{count}H")
 
 
 def check_write(request_pdu: bytes, reply: bytes) -> None:
