@@ -1,22 +1,26 @@
-"""The RTU-over-TCP and UDP drivers against pymodbus's own servers on loopback: the same tests over both
-transports, then what each does on its own (late replies, a server going away, broadcast)."""
+"""The RTU-over-TCP driver and the MBAP master over UDP against pymodbus's own servers on loopback: the same
+tests over both transports, then what each does on its own (late replies, a server going away, broadcast)."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import AsyncIterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from gatewayd import drivers
 from gatewayd.codecs.modbus import WriteRequest, decode, plan_reads
+from gatewayd.ctl.dump import print_status
+from gatewayd.drivers.mbap import MbapDriver
 from gatewayd.drivers.modbus_rtu_tcp import ModbusRtuOverTcpDriver
-from gatewayd.drivers.modbus_udp import ModbusUdpDriver
 from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Encoding, Field, ModbusRtuOverTcpBus, ModbusUdpBus, Prim, Register, Scalar, String, Table
 from tests.drivers_common import read_words as words
 from tests.drivers_common import until
+from tests.rig import Rig
+from tests.rig import until as eventually
 from tools.sim.rtu_pymodbus import RtuOverTcpServer, UdpServer
 from tools.sim.server import SimServer
 
@@ -24,7 +28,7 @@ pytestmark = pytest.mark.timeout(20)
 
 H, IR, C, D = Table.HOLDING, Table.INPUT, Table.COIL, Table.DISCRETE
 TIMEOUT = 0.15
-Driver = ModbusRtuOverTcpDriver | ModbusUdpDriver
+Driver = ModbusRtuOverTcpDriver | MbapDriver
 
 FIELDS = [
     Field("part", Scalar(Prim.BOOL), source=Register(C, 0, Encoding.BIT)),
@@ -38,7 +42,12 @@ FIELDS = [
 def make_driver(kind: str, sim: SimServer) -> Driver:
     if kind == "rtu_over_tcp":
         return ModbusRtuOverTcpDriver(ModbusRtuOverTcpBus("conv", sim.host, sim.port, timeout=TIMEOUT))
-    return ModbusUdpDriver(ModbusUdpBus("udp", sim.host, sim.port, timeout=TIMEOUT))
+    return make_udp(sim)
+
+
+def make_udp(sim: SimServer) -> MbapDriver:
+    """The driver the registry makes for a modbus_udp bus (test_registry_creates_both_unconnected)."""
+    return MbapDriver(ModbusUdpBus("udp", sim.host, sim.port, timeout=TIMEOUT))
 
 
 @pytest.fixture(params=["rtu_over_tcp", "udp"])
@@ -122,7 +131,8 @@ async def test_a_mute_unit_times_out_and_the_link_stays(pair: tuple[SimServer, D
 
 
 async def test_a_late_reply_is_not_taken_for_the_next_one(pair: tuple[SimServer, Driver]) -> None:
-    """A reply that comes after its request timed out is dropped as junk; later requests get their own."""
+    """A reply that comes after its request timed out is dropped (RTU: as junk; UDP: by its transaction id);
+    later requests get their own."""
     sim, driver = pair
     await sim.set_words(H, 0, [10, 11, 12, 13], unit=1)
     sim.delay = 0.3
@@ -133,11 +143,15 @@ async def test_a_late_reply_is_not_taken_for_the_next_one(pair: tuple[SimServer,
     # pymodbus stamps a late reply with the transaction id of the last request it received, so over UDP
     # wait until the late datagram was dropped before sending again (a real device would not do that).
     await until(lambda: sim.answered >= 2 and (isinstance(driver, ModbusRtuOverTcpDriver)
-                                               or driver.stats.junk_bytes > 0))
+                                               or driver.stats.late_replies > 0))
     assert await words(driver, H, 2, 1) == [12]
     assert await words(driver, H, 0, 4) == [10, 11, 12, 13]
     assert driver.stats.junk_bytes > 0
     assert driver.stats.frame_errors == 0
+    if isinstance(driver, MbapDriver):
+        assert driver.stats.late_replies == 1
+        assert driver.stats.responses == driver.stats.transactions - 1  # all but the timed-out one answered
+        assert driver.connected  # no reconnect for a late reply
 
 
 # -- RTU over TCP ------------------------------------------------------------------------------------------
@@ -191,17 +205,52 @@ async def test_udp_server_going_away_is_a_transport_error(udp: UdpServer) -> Non
 async def test_udp_unit_zero_is_an_ordinary_unit(udp: UdpServer) -> None:
     """Over UDP unit 0 is no broadcast: a read of it is sent and answered (here with pymodbus's exception 4,
     since the server has no unit 0), not refused before sending as on an RTU line."""
-    async with make_driver("udp", udp) as driver:
+    async with make_udp(udp) as driver:
         with pytest.raises(DeviceError) as caught:
             await words(driver, H, 0, 1, unit=0)
         assert caught.value.code == 4
-        assert driver.stats.transactions == 1
+        assert driver.stats.transactions == driver.stats.responses == 1
+        assert driver.stats.exceptions == {0: 1}
 
 
 def test_registry_creates_both_unconnected() -> None:
-    """`create(bus)` picks the RTU-over-TCP and the UDP driver by kind; neither has done IO yet."""
+    """`create(bus)` picks the RTU-over-TCP driver and the MBAP master (UDP) by kind; neither has done IO yet."""
     tcp_driver = drivers.create(ModbusRtuOverTcpBus("conv", "127.0.0.1", 1))
     udp_driver = drivers.create(ModbusUdpBus("udp", "127.0.0.1", 1))
     assert isinstance(tcp_driver, ModbusRtuOverTcpDriver)
-    assert isinstance(udp_driver, ModbusUdpDriver)
+    assert isinstance(udp_driver, MbapDriver)
     assert not tcp_driver.connected and not udp_driver.connected
+
+
+UDP_MAP = """
+gateway:
+  shm: {{mode: "0660", group: null}}
+buses:
+  link: {{kind: modbus_udp, host: 127.0.0.1, port: {port}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+devices:
+  meter:
+    bus: link
+    unit_id: 1
+    poll: 20ms
+    segments:
+      meter_{sfx}:
+        direction: to_ros
+        fields:
+          energy: {{type: UINT, from: {{holding: 3}}}}
+"""
+
+
+@pytest.mark.timeout(30)
+async def test_status_shows_a_udp_bus_traffic(tmp_path: Path, udp: UdpServer,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """`gatewayctl status` on a modbus_udp bus: the MBAP master's counters, printed as a line's traffic."""
+    await udp.set_words(H, 3, [4321])
+    async with Rig(tmp_path, UDP_MAP, port=udp.port) as rig:
+        await eventually(lambda: rig.segment("meter", "meter")["fields"]["energy"]["value"] == 4321, 10.0, "a poll")
+        traffic = (await rig.status())["buses"]["link"]["traffic"]
+        assert traffic["transactions"] == traffic["requests"] >= 1 and traffic["responses"] >= 1
+        assert traffic["timeouts"] == {} and traffic["late_replies"] == 0 and 0 < traffic["utilisation"] < 1
+        print_status(await rig.status())
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("    utilisation ") and "transactions/s" in line and "timeouts: none" in line
+               for line in lines), lines

@@ -12,7 +12,6 @@ import pytest
 
 from gatewayd import drivers
 from gatewayd.codecs.modbus import WriteRequest
-from gatewayd.drivers.mbap import MbapDriver
 from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
 from gatewayd.model import ModbusRtuBus, ModbusRtuOverTcpBus, ModbusTcpBus, ModbusUdpBus, Parity, Table
 from gatewayd.types import RegisterDriver
@@ -42,11 +41,7 @@ def _server(kind: str, tmp_path: Path) -> tuple[SimServer, object]:
     return PymodbusRtuServer(bus, units=(1, 2), size=256), lambda s: bus
 
 
-def _driver(kind: str, bus: object) -> RegisterDriver:
-    # UDP: the MBAP master itself (the registry's modbus_udp entry is switched separately, see the report).
-    if kind == "udp":
-        assert isinstance(bus, ModbusUdpBus)
-        return MbapDriver(bus)
+def _driver(bus: object) -> RegisterDriver:
     return drivers.create(bus)  # type: ignore[arg-type]  # one of the model's register buses
 
 
@@ -55,7 +50,7 @@ async def pair(request: pytest.FixtureRequest, tmp_path: Path) -> AsyncIterator[
     kind = request.param
     server, bus_of = _server(kind, tmp_path)
     async with server:
-        driver = _driver(kind, bus_of(server))  # type: ignore[operator]  # the lambda above
+        driver = _driver(bus_of(server))  # type: ignore[operator]  # the lambda above
         await driver.connect()
         yield kind, server, driver
         await driver.close()

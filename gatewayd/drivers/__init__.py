@@ -27,7 +27,7 @@ BUILTIN: Mapping[str, tuple[str, str]] = {
     "modbus_tcp": ("gatewayd.drivers.mbap", "MbapDriver"),
     "modbus_rtu": ("gatewayd.drivers.modbus_rtu", "ModbusRtuDriver"),
     "modbus_rtu_over_tcp": ("gatewayd.drivers.modbus_rtu_tcp", "ModbusRtuOverTcpDriver"),
-    "modbus_udp": ("gatewayd.drivers.modbus_udp", "ModbusUdpDriver"),
+    "modbus_udp": ("gatewayd.drivers.mbap", "MbapDriver"),
 }
 
 DriverClass = Callable[[Any], "RegisterDriver"]
