@@ -1,12 +1,11 @@
-"""A plain UART (`kind: serial`) as a SampleBus: pyserial opens and configures the port, the event loop reads it.
+"""A plain UART (`kind: serial`) as a SampleBus: the port and the device drivers on it, one exchange at a time.
 
-The port's descriptor sits on the loop (`add_reader`): no thread, no polling; received bytes go to every device
-driver attached to the line (normally one BMS), which deframes them itself. Writes go straight to the
-non-blocking descriptor, waiting on `add_writer` only when the kernel's buffer is full. A port that fails (a
-read or write error, end of file: EIO/ENXIO when a USB adapter is pulled or a pty closed) is closed at once,
-`up` turns False and every attached driver is told (`line_lost`), so a request in flight fails with
-TransportError; the runtime reopens it with backoff through `open()`, which fails while the device path is
-missing.
+The port is `gatewayd.drivers.serial_edge` (pyserial's settings, RS-485 direction control, the descriptor on
+the loop, ordered non-blocking writes), the same edge the RTU master uses. Received bytes go to every device
+driver attached to the line (normally one BMS), which deframes them itself. A port that fails (a read or
+write error, end of file: EIO/ENXIO when a USB adapter is pulled or a pty closed) is closed at once, `up` turns
+False and every attached driver is told (`line_lost`), so a request in flight fails with TransportError; the
+runtime reopens it with backoff through `open()`, which fails while the device path is missing.
 
 RS-485 (`bus.rs485`): "auto" does nothing; "ioctl" asks the kernel to drive RTS as driver-enable
 (TIOCSRS485 via pyserial); "rts" raises RTS for each write and drops it once the bytes' wire time has passed.
@@ -16,35 +15,26 @@ exchanges, one at a time on the line (zigpy-znp's shape: one lock per link, one 
 the timeout at the call). A poll's several exchanges are chained: each next request is sent from the reader
 callback the moment the previous reply is whole, so the polling task wakes once per poll, not per reply
 (on a board, an event-loop wake-up costs more CPU than parsing a frame). Both halves are here because they
-are one mechanism (the port's failure fails the exchange in flight); together about 450 lines.
+are one mechanism (the port's failure fails the exchange in flight).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import serial
 import structlog
-from serial.rs485 import RS485Settings
 
 from gatewayd.codecs.frames import Deframer, Malformed
+from gatewayd.drivers.serial_edge import SerialEdge
 from gatewayd.errors import DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Device, Result, SerialBus, Value
 from gatewayd.types import SampleDriver, Sink
 
 log = structlog.get_logger()
-
-_READ_CHUNK = 1024
-
-
-def _wake(future: asyncio.Future[None]) -> None:
-    if not future.done():
-        future.set_result(None)
 
 
 class Listener(Protocol):
@@ -60,16 +50,10 @@ class SerialLine:
 
     def __init__(self, bus: SerialBus) -> None:
         self.bus = bus
-        self.where = f"{bus.name} ({bus.device})"
         self.lock = asyncio.Lock()
-        self._serial: serial.Serial | None = None
-        self._fd = -1
+        self._edge = SerialEdge(bus, self._received, self._lost)
+        self.where = self._edge.where
         self._listeners: list[Listener] = []
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._writable: asyncio.Future[None] | None = None
-        self._pending: set[asyncio.Task[None]] = set()
-        self.rx_bytes = 0
-        self.tx_bytes = 0
         self.opens = 0
         self.failures = 0
         self.last_error: str | None = None
@@ -77,57 +61,30 @@ class SerialLine:
     @property
     def up(self) -> bool:
         """Whether the port is open and has not failed."""
-        return self._serial is not None
+        return self._edge.up
 
     @property
     def char_time(self) -> float:
         """Seconds one character takes on the wire (start, data, parity and stop bits)."""
-        bus = self.bus
-        bits = 1 + bus.bytesize + (0 if bus.parity.value == "N" else 1) + bus.stopbits
-        return bits / bus.baudrate
+        return self._edge.char_time
+
+    @property
+    def rx_bytes(self) -> int:
+        """Bytes received since the line was made (over every open)."""
+        return self._edge.rx_bytes
+
+    @property
+    def tx_bytes(self) -> int:
+        """Bytes the kernel took for sending since the line was made."""
+        return self._edge.tx_bytes
 
     async def open(self) -> None:
         """Open and configure the port (a no-op when open); TransportError when it is missing or unusable."""
-        if self._serial is not None:
+        if self._edge.up:
             return
-        bus = self.bus
-        try:
-            port = serial.Serial(
-                port=bus.device, baudrate=bus.baudrate, bytesize=bus.bytesize, parity=bus.parity.value,
-                stopbits=bus.stopbits, timeout=0, write_timeout=0, exclusive=True,
-            )
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise TransportError(f"{self.where}: cannot open the port: {exc}") from exc
-        try:
-            self._direction_control(port)
-        except TransportError:
-            port.close()
-            raise
-        self._loop = asyncio.get_running_loop()
-        self._serial, self._fd = port, port.fileno()
-        os.set_blocking(self._fd, False)
-        port.reset_input_buffer()  # whatever the line carried before we listened
-        self._loop.add_reader(self._fd, self._readable)
+        self._edge.open()
         self.opens += 1
-        log.info("serial port open", bus=bus.name, device=bus.device)
-
-    def _direction_control(self, port: serial.Serial) -> None:
-        rs485 = self.bus.rs485
-        if rs485 is None or rs485.mode == "auto":
-            return
-        try:
-            if rs485.mode == "ioctl":
-                port.rs485_mode = RS485Settings(
-                    rts_level_for_tx=rs485.rts_active_high, rts_level_for_rx=not rs485.rts_active_high,
-                    delay_before_tx=rs485.delay_before_tx, delay_before_rx=rs485.delay_before_rx,
-                )
-            else:
-                port.rts = not rs485.rts_active_high  # receive until we send
-        except (ValueError, OSError) as exc:
-            raise TransportError(
-                f"{self.where}: rs485 mode {rs485.mode} is not possible on this port ({exc}); a pseudo-terminal "
-                "has neither RS-485 mode nor modem lines: use rs485 mode auto there"
-            ) from None
+        log.info("serial port open", bus=self.bus.name, device=self.bus.device)
 
     def attach(self, device: Device) -> SampleDriver:
         """A driver for `device` on this line (no IO), by the protocol its map gives (jbd, daly, frames)."""
@@ -147,123 +104,44 @@ class SerialLine:
 
     async def close(self) -> None:
         """Close the port; an exchange in flight fails with TransportError."""
-        self._lost("port closed", failure=False)
+        if not self._edge.up:
+            return
+        self._edge.close()
+        self._tell_lost("port closed")
 
     def status(self) -> dict[str, Any]:
         """Traffic counters for `gatewayctl status`."""
         return {"up": self.up, "rx_bytes": self.rx_bytes, "tx_bytes": self.tx_bytes, "opens": self.opens,
                 "failures": self.failures, "last_error": self.last_error}
 
-    def _readable(self) -> None:
-        try:
-            data = os.read(self._fd, _READ_CHUNK)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:  # EIO, ENXIO: the device went away
-            self._lost(f"port failed: {exc.strerror or exc}")
-            return
-        if not data:
-            self._lost("port closed by the other end (end of file)")
-            return
-        self.rx_bytes += len(data)
+    def _received(self, data: bytes, when: float) -> None:
         for listener in tuple(self._listeners):
             listener.received(data)
 
-    def _lost(self, reason: str, *, failure: bool = True) -> None:
-        port, self._serial = self._serial, None
-        if port is None:
-            return
-        assert self._loop is not None
-        self._loop.remove_reader(self._fd)
-        self._loop.remove_writer(self._fd)
-        if self._writable is not None and not self._writable.done():
-            self._writable.set_result(None)
-        with contextlib.suppress(OSError, serial.SerialException):  # a device already gone: the fd is released
-            port.close()
-        self._fd = -1
-        if failure:
-            self.failures += 1
-            self.last_error = reason
-            log.error("serial port lost", bus=self.bus.name, device=self.bus.device, error=reason)
+    def _lost(self, reason: str) -> None:
+        """The edge failed (and is closed already)."""
+        self.failures += 1
+        self.last_error = reason
+        log.error("serial port lost", bus=self.bus.name, device=self.bus.device, error=reason)
+        self._tell_lost(reason)
+
+    def _tell_lost(self, reason: str) -> None:
         for listener in tuple(self._listeners):
             listener.line_lost(f"{self.where}: {reason}")
 
     @property
     def chains(self) -> bool:
         """Whether requests may be sent from a callback (`send_nowait`): always, except in rs485 mode rts."""
-        return self.bus.rs485 is None or self.bus.rs485.mode != "rts"
+        return self._edge.chains
 
     def send_nowait(self, data: bytes) -> None:
         """Write `data` now, from a callback (not in rs485 mode rts); what the kernel's buffer does not take at
-        once is written by a task. TransportError when the port is down or fails."""
-        if self._serial is None or self._loop is None:
-            raise TransportError(f"{self.where}: not open")
-        try:
-            sent = os.write(self._fd, data)
-        except (BlockingIOError, InterruptedError):
-            sent = 0
-        except OSError as exc:
-            self._fail(f"write failed: {exc.strerror or exc}")
-        self.tx_bytes += sent
-        if sent < len(data):  # a stalled line: the rest waits for room, off the callback
-            task = self._loop.create_task(self._write(data[sent:]))
-            self._pending.add(task)
-            task.add_done_callback(self._written)
-
-    def _written(self, task: asyncio.Task[None]) -> None:
-        self._pending.discard(task)
-        if not task.cancelled():
-            task.exception()  # a failure already closed the port and told the listeners
+        once follows, in order, when it has room. TransportError when the port is down or fails."""
+        self._edge.send_nowait(data)
 
     async def write(self, data: bytes) -> None:
         """Send `data` (RTS switched around it in rs485 mode rts); TransportError when the port is down or fails."""
-        rs485 = self.bus.rs485
-        if rs485 is None or rs485.mode != "rts":
-            await self._write(data)
-            return
-        self._set_rts(rs485.rts_active_high)
-        try:
-            await asyncio.sleep(rs485.delay_before_tx)
-            await self._write(data)
-            await asyncio.sleep(len(data) * self.char_time + rs485.delay_before_rx)
-        finally:
-            if self._serial is not None:
-                self._set_rts(not rs485.rts_active_high)
-
-    def _set_rts(self, level: bool) -> None:
-        if self._serial is None:
-            raise TransportError(f"{self.where}: not open")
-        try:
-            self._serial.rts = level
-        except OSError as exc:
-            self._fail(f"cannot switch RTS: {exc.strerror or exc}")
-
-    async def _write(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            if self._serial is None or self._loop is None:
-                raise TransportError(f"{self.where}: not open")
-            try:
-                sent = os.write(self._fd, view)
-                self.tx_bytes += sent
-                view = view[sent:]
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError as exc:
-                self._fail(f"write failed: {exc.strerror or exc}")
-            if view:  # the kernel's buffer is full (a stalled line): wait until it takes more
-                self._writable = self._loop.create_future()
-                self._loop.add_writer(self._fd, _wake, self._writable)
-                try:
-                    await self._writable
-                finally:
-                    if self._fd >= 0:
-                        self._loop.remove_writer(self._fd)
-                    self._writable = None
-
-    def _fail(self, reason: str) -> None:
-        self._lost(reason)
-        raise TransportError(f"{self.where}: {reason}")
+        await self._edge.transmit(data)
 
 
 # -- the devices' side: exchanges on the line -------------------------------------------------------------
