@@ -2,8 +2,8 @@
 writer sequence, and every Nth APPLIED value read back from the PLC simulator over Modbus.
 
 A command is `speed_setpoint` alternating between two in-range values (so each one is a real write, never the
-"device already has it" answer), written at a fixed rate with `gatewayd.shm.peer.Peer.write`, which returns its
-writer sequence. The sidecar is polled about every millisecond; when `applied_seq` equals a command's sequence,
+"device already has it" answer), written at `rate` on average (each interval 0.5 to 1.5 periods, seeded)
+with `gatewayd.shm.peer.Peer.write`, which returns its writer sequence. The sidecar is polled about every millisecond; when `applied_seq` equals a command's sequence,
 that command is answered, with the latency from the write to that look. A command whose sequence `applied_seq`
 passed over without stopping at it was *superseded* (two writes fell into one look of the daemon: only the newer
 one is a command the daemon saw); one never answered within `timeout` is *unanswered*, a failure.
@@ -12,6 +12,7 @@ one is a command the daemon saw); one never answered within `timeout` is *unansw
 from __future__ import annotations
 
 import asyncio
+import random
 import statistics
 import struct
 import time
@@ -103,6 +104,7 @@ class Commander:
         self._pending: dict[int, Sent] = {}
         self._overdue: dict[int, Sent] = {}  # past `timeout`, still looked for: answered late, or never
         self.started = time.monotonic()
+        self._rng = random.Random(0)
         self._peer = Peer(self.segment.name, layout_of(self.segment), write=True)
 
     async def run(self, stop: asyncio.Event) -> None:
@@ -130,7 +132,9 @@ class Commander:
                     self.stats.max_send_gap = max(self.stats.max_send_gap, now - last_send)
                 last_send = now
                 self._send(now)
-                next_send = max(next_send + self.period, now + self.period / 2)  # no burst after a stall
+                # The next write 0.5 to 1.5 periods on (0.3 s at most at 5 Hz, well inside the 500 ms deadman): a
+                # fixed period would lock to the daemon's poll grid and measure one phase of it, not the spread.
+                next_send = now + self.period * self._rng.uniform(0.5, 1.5)
             await self._look(modbus)
             self._expire(time.monotonic())
             await asyncio.sleep(0.001)
