@@ -2,11 +2,12 @@
 writer sequence, and every Nth APPLIED value read back from the PLC simulator over Modbus.
 
 A command is `speed_setpoint` alternating between two in-range values (so each one is a real write, never the
-"device already has it" answer), written at `rate` on average (each interval 0.5 to 1.5 periods, seeded)
-with `gatewayd.shm.peer.Peer.write`, which returns its writer sequence. The sidecar is polled about every millisecond; when `applied_seq` equals a command's sequence,
-that command is answered, with the latency from the write to that look. A command whose sequence `applied_seq`
-passed over without stopping at it was *superseded* (two writes fell into one look of the daemon: only the newer
-one is a command the daemon saw); one never answered within `timeout` is *unanswered*, a failure.
+"device already has it" answer), written at `rate` on average (each interval 0.5 to 1.5 periods, seeded) with
+`gatewayd.shm.peer.Peer.write`, which returns its writer sequence. The sidecar is polled about every
+millisecond; when `applied_seq` equals a command's sequence, that command is answered, with the latency from the
+write to that look. A command whose sequence `applied_seq` passed over without stopping at it was *superseded*
+(two writes fell into one look of the daemon: only the newer one is a command the daemon saw); one never
+answered within `timeout` is *unanswered*, a failure.
 """
 
 from __future__ import annotations
