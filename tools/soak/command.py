@@ -60,7 +60,7 @@ class CommandStats:
 
     def summary(self) -> dict[str, Any]:
         lat = sorted(self.latencies)
-        p99 = statistics.quantiles(lat, n=100)[98] if len(lat) >= 2 else (lat[0] if lat else None)
+        p99 = statistics.quantiles(lat, n=100, method="inclusive")[98] if len(lat) >= 2 else (lat[0] if lat else None)
         return {
             "sent": self.sent, "answered": self.answered, "superseded": self.superseded,
             "unanswered": len(self.unanswered), "unanswered_seqs": self.unanswered[:20], "late": self.late[:20],
