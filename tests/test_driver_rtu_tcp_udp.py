@@ -3,6 +3,8 @@ tests over both transports, then what each does on its own (late replies, a serv
 
 from __future__ import annotations
 
+import asyncio
+import socket
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -11,10 +13,11 @@ from typing import Any
 import pytest
 
 from gatewayd import drivers
-from gatewayd.codecs.modbus import WriteRequest, decode, plan_reads
+from gatewayd.codecs.modbus import ReadRequest, WriteRequest, decode, plan_reads
 from gatewayd.ctl.dump import print_status
 from gatewayd.drivers.mbap import MbapDriver
 from gatewayd.drivers.modbus_rtu_tcp import ModbusRtuOverTcpDriver
+from gatewayd.drivers.transport import StreamEdge
 from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Encoding, Field, ModbusRtuOverTcpBus, ModbusUdpBus, Prim, Register, Scalar, String, Table
 from tests.drivers_common import read_words as words
@@ -172,6 +175,28 @@ async def test_rtu_over_tcp_server_going_away_and_back(tcp: RtuOverTcpServer) ->
         await tcp.start()
         await driver.connect()
         assert await words(driver, H, 0, 1) == [99]
+
+
+async def test_rtu_over_tcp_request_in_flight_fails_when_the_converter_goes(tcp: RtuOverTcpServer) -> None:
+    """The converter closing the connection fails the request awaiting its reply at once with TransportError,
+    long before that request's timeout; a timeout alone never closes it (one connection, Nagle off)."""
+    async with make_driver("rtu_over_tcp", tcp) as driver:
+        edge = driver._edge  # the connection itself (private: no public name tells one connection from another)
+        assert isinstance(edge, StreamEdge) and edge._transport is not None
+        assert edge._transport.get_extra_info("socket").getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        tcp.mute_units.add(2)
+        with pytest.raises(DeviceTimeout):
+            await words(driver, H, 0, 1, unit=2)
+        assert driver.connected and driver._edge is edge
+        tcp.set_half_open(True)  # requests are taken but never answered
+        seen = tcp.requests
+        pending = asyncio.ensure_future(driver.read(1, [ReadRequest(H, 0, 1)], timeout=10.0))
+        await until(lambda: tcp.requests > seen)
+        start = time.monotonic()
+        await tcp.stop()
+        with pytest.raises(TransportError, match="connection lost"):
+            await pending
+        assert time.monotonic() - start < 2.0 and not driver.connected
 
 
 async def test_rtu_over_tcp_broadcast(tcp: RtuOverTcpServer) -> None:

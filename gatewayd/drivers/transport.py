@@ -4,6 +4,7 @@ A framer (the MBAP master, an RTU master over TCP) talks to an edge and nothing 
 
     edge = await open_stream(host, port, timeout, receiver, where)     # or open_datagram(...)
     edge.send(frame)                  # never waits; only when `edge.paused`: `await edge.drained()`
+    await edge.transmit(frame)        # TCP: those two steps, for a framer that awaits each frame
     ...                               # the edge calls receiver.received(bytes) as they arrive
     edge.close()                      # ours: receiver.lost() is not called for it
 
@@ -18,8 +19,8 @@ request"). Writes are not awaited: a request is a few bytes and the kernel's buf
 buffer over the high-water mark (a peer that stopped reading) makes `paused` True, and a caller that
 keeps sending then waits in `drained()`.
 
-A serial-port edge (a descriptor on the loop) fits the same shape: `send`, `paused`/`drained`, `close`,
-`up`, and the same `Receiver`.
+The serial-port edge (`serial_edge.SerialEdge`, a descriptor on the loop) has the same `transmit`, `close`
+and `up`; its receiver is called with each read's loop time as well (`rtu_link.RtuLink` takes both).
 """
 
 from __future__ import annotations
@@ -138,6 +139,12 @@ class StreamEdge(_Edge, asyncio.Protocol):
 
         While up, this is the transport's own `write` (set in `connection_made`, taken back on loss)."""
         raise TransportError(f"{self._where}: not connected")
+
+    async def transmit(self, data: bytes) -> None:
+        """`send`, then wait while `paused` (the RTU master's `FramePort`); TransportError when down."""
+        self.send(data)
+        if self.paused:
+            await self.drained()
 
 
 class DatagramEdge(_Edge, asyncio.DatagramProtocol):
