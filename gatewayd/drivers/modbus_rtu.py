@@ -20,62 +20,22 @@ has no modem lines nor RS-485 mode) fails `connect()` with a TransportError that
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
-from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
-from gatewayd.drivers.rtu_master import LineTiming, RtuMaster
+from gatewayd.drivers.rtu_link import RtuLink
+from gatewayd.drivers.rtu_master import LineTiming
 from gatewayd.drivers.serial_edge import SerialEdge
-from gatewayd.drivers.stats import BusStats
 from gatewayd.model import ModbusRtuBus
 
 
-class ModbusRtuDriver:
-    """The master of one RTU line, shared by every device (unit id) on it."""
+class ModbusRtuDriver(RtuLink[ModbusRtuBus]):
+    """The master of one RTU line, shared by every device (unit id) on it: `RtuLink` on a serial edge."""
 
     def __init__(self, bus: ModbusRtuBus) -> None:
-        self._bus = bus
-        self.stats = BusStats()
         timing = LineTiming(bus.char_time, bus.frame_gap, bus.turnaround, bus.timeout)
-        self._master = RtuMaster(f"{bus.name} ({bus.device})", timing, self.stats)
-        self._edge = SerialEdge(bus, self._master.received, self._lost)  # bytes straight to the master
+        super().__init__(bus, f"{bus.name} ({bus.device})", timing, _open_port)
 
-    @property
-    def bus(self) -> ModbusRtuBus:
-        return self._bus
 
-    @property
-    def connected(self) -> bool:
-        """Whether the port is open and has not failed."""
-        return self._edge.up
-
-    async def connect(self) -> None:
-        """Open and configure the port (a no-op when open); TransportError when it is missing or unusable."""
-        async with self._master.lock:
-            if self._edge.up:
-                return
-            self._edge.open()
-            self._master.attach(self._edge)
-
-    async def close(self) -> None:
-        """Close the port; a request in flight fails at once with TransportError."""
-        self._edge.close()
-        self._lost("port closed")
-
-    async def __aenter__(self) -> ModbusRtuDriver:
-        await self.connect()
-        return self
-
-    async def __aexit__(self, *exc_info: object) -> None:
-        await self.close()
-
-    async def read(self, unit: int, plan: Sequence[ReadRequest], *, timeout: float | None = None) -> RegisterImage:
-        """Run every request of a read plan in order; the image holds each word or bit (0/1) read."""
-        return await self._master.read(unit, plan, timeout)
-
-    async def write(self, unit: int, batch: Sequence[WriteRequest], *, timeout: float | None = None) -> None:
-        """Run every write request in order (unit 0: broadcast, unanswered); stops at the first failure."""
-        await self._master.write(unit, batch, timeout)
-
-    def _lost(self, reason: str) -> None:
-        """The edge is closed (it failed, or we closed it): detach it from the master."""
-        self._master.detach(reason)
+async def _open_port(link: RtuLink[ModbusRtuBus]) -> SerialEdge:
+    """A new serial edge on the link's port, its bytes (stamped per read) and its loss to the link."""
+    edge = SerialEdge(link.bus, link.received_at, link.lost)
+    edge.open()
+    return edge
