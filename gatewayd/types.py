@@ -9,17 +9,26 @@ from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.model import Device, Quality, Result, Value
 
 
+class TrafficStats(Protocol):
+    """A driver's counters of its bus traffic (requests, errors per kind, utilisation), as `status` shows them."""
+
+    def as_json(self, now: float | None = None) -> dict[str, object]: ...
+
+
 class RegisterDriver(Protocol):
     """A register-oriented bus link (Modbus TCP, RTU, RTU over TCP, UDP), shared by the devices on that bus.
 
     The constructor only stores its typed bus config; IO starts in `connect()`. Methods raise
     `TransportError` (link down: the caller reconnects with backoff), `DeviceTimeout` or `DeviceError`
     (the link stays up). `timeout` applies per request (default: the bus's). Requests of concurrent
-    callers are serialized by the driver.
+    callers are serialized by the driver. `stats`: its traffic, shown by `gatewayctl status` for every bus.
     """
 
     @property
     def connected(self) -> bool: ...
+
+    @property
+    def stats(self) -> TrafficStats: ...
 
     async def connect(self) -> None: ...
 

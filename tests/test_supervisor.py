@@ -20,7 +20,7 @@ from gatewayd.model import Bus, Encoding, Register, Table
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
-from gatewayd.types import RegisterDriver
+from gatewayd.types import RegisterDriver, TrafficStats
 from tests.rig import suffix, until
 from tools.sim.server import SimServer
 
@@ -54,6 +54,10 @@ class Buggy:
     @property
     def connected(self) -> bool:
         return self.inner.connected
+
+    @property
+    def stats(self) -> TrafficStats:
+        return self.inner.stats
 
     async def connect(self) -> None:
         await self.inner.connect()

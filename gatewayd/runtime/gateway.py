@@ -208,9 +208,7 @@ class Gateway:
         if isinstance(link, SampleLink):
             entry["traffic"] = link.driver.status()
             return entry
-        traffic = getattr(link.driver, "stats", None)  # drivers that count their traffic (RTU, ...)
-        if traffic is not None and hasattr(traffic, "as_json"):
-            entry["traffic"] = traffic.as_json()
+        entry["traffic"] = link.driver.stats.as_json()  # part of the driver contract (gatewayd.types)
         if link.arbiter is not None:
             entry["turns"] = link.arbiter.grants
         return entry
