@@ -27,12 +27,11 @@ from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import BusLink, LinkDown
 from gatewayd.runtime.outputs import Outputs, RegisterWire
 from gatewayd.runtime.scheduler import Scheduler
-from gatewayd.runtime.slots import DeviceStats, Slot, status_of
+from gatewayd.runtime.slots import MISSES_FOR_COMM_LOST, DeviceStats, Slot, status_of
 
 log = structlog.get_logger()
 
 
-MISSES_FOR_COMM_LOST = 3  # consecutive unanswered (or corrupt) requests before a device counts as lost
 
 
 class DeviceTask:

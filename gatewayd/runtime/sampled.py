@@ -40,13 +40,12 @@ from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import LinkDown, Reconnecting
 from gatewayd.runtime.outputs import LOG_EVERY, DriverWire, Outputs
 from gatewayd.runtime.scheduler import Scheduler
-from gatewayd.runtime.slots import DeviceStats, Slot, status_of
+from gatewayd.runtime.slots import MISSES_FOR_COMM_LOST, DeviceStats, Slot, status_of
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import SampleBus, SampleDriver
 
 log = structlog.get_logger()
 
-MISSES_FOR_COMM_LOST = 3  # consecutive timeouts / bad frames before the device counts as lost
 PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
 
 

@@ -13,6 +13,10 @@ from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
 from gatewayd.shm.segment import SegmentStats
 
+# Consecutive misses (unanswered or corrupt replies, bad frames) before a device counts as lost, for every
+# device task: a lone miss only ages the data (STALE after stale_after); line noise does not toggle outputs.
+MISSES_FOR_COMM_LOST = 3
+
 
 @dataclass(slots=True)
 class DeviceStats:
