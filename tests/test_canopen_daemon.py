@@ -119,8 +119,10 @@ async def test_fault_and_reset_and_reboot_over_slcan(rig: Rig, sim: tuple[subpro
     proc.send_signal(signal.SIGUSR2)
     await until(lambda: logged(rig, "drive booted", role="right", boots=2), 10, "the right drive reconfigured")
     assert not logged(rig, "drive booted", role="left", boots=2)
-    await until(lambda: state(rig)["quality"] == "GOOD", 5, "the state segment fresh again")
-    assert value(rig, "right_state") == "switch_on_disabled"
+    # "drive booted" is logged before the reconfigured drive's snapshot reaches the segment (a batch of frames
+    # publishes once it is handed over): wait for it rather than look at one instant.
+    await until(lambda: state(rig)["quality"] == "GOOD" and value(rig, "right_state") == "switch_on_disabled", 5,
+                "the state segment fresh again, the rebooted drive disabled")
 
 
 def start_sim(link: Path) -> subprocess.Popen[bytes]:
