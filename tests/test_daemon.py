@@ -366,6 +366,20 @@ def test_bad_map_exits_78_with_located_errors(tmp_path) -> None:
     assert "poll" in rc.stderr and "100ms" in rc.stderr
 
 
+def test_bad_map_under_json_logging_is_json_lines(tmp_path) -> None:
+    """With --log json (the unit's), the map's problems are `map problem` events with their location, and no
+    plain-text line reaches the log."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("buses:\n  plc: {kind: modbus_tcp, host: 127.0.0.1}\ndevices:\n  d: {bus: nope, poll: 100}\n")
+    rc = subprocess.run([sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(bad), "--log", "json"],
+                        capture_output=True, text=True, timeout=20, check=False)
+    assert rc.returncode == 78
+    events = [json.loads(line) for line in (rc.stdout + rc.stderr).splitlines() if line.strip()]
+    located = [e for e in events if e["event"] == "map problem"]
+    assert {(e["line"], e["path"]) for e in located} >= {(4, "devices.d.bus"), (4, "devices.d.poll")}
+    assert any(e["event"] == "invalid map, not starting" for e in events)
+
+
 @pytest.mark.timeout(60)
 async def test_slow_device_goes_stale_not_comm_lost(tmp_path, servers) -> None:
     """Answers slower than stale_after (3 polls) but inside the timeout: STALE between samples, never GOOD-but-old."""

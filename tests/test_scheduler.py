@@ -50,3 +50,21 @@ async def test_grids_of_one_period_share_their_wakeups() -> None:
     assert counts == [15, 15, 15]
     # 14 sleeps each; shared slots: well under the 42 a timer per device would take (a loaded machine may split a few)
     assert scheduler.wakeups <= 14 + 6, scheduler.wakeups
+
+
+@pytest.mark.timeout(10)
+async def test_a_failing_callback_does_not_stop_the_timer() -> None:
+    """A callback that raises is logged; the others of its wake-up and every later entry still run."""
+    scheduler = Scheduler()
+    served: list[str] = []
+    done = asyncio.Event()
+    t0 = scheduler.time()
+
+    def bad() -> None:
+        raise RuntimeError("a bug in one callback")
+
+    scheduler.at(t0 + 0.01, bad)
+    scheduler.at(t0 + 0.01, lambda: served.append("same wake-up"))
+    scheduler.at(t0 + 0.05, lambda: (served.append("later"), done.set()))
+    await asyncio.wait_for(done.wait(), 5)
+    assert served == ["same wake-up", "later"]

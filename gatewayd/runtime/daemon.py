@@ -37,10 +37,16 @@ LOOPS = ("auto", "asyncio", "uvloop")
 log = structlog.get_logger()
 
 
-def report(problems: list[Problem]) -> bool:
-    """Print problems to stderr; True if any is an error."""
+def report(problems: list[Problem], *, as_json: bool = False) -> bool:
+    """Print problems to stderr, or with `as_json` (`--log json`: a log read by machines) log each as one
+    `map problem` event with its location; True if any is an error."""
     for p in problems:
-        print(p, file=sys.stderr)
+        if as_json:
+            emit = log.warning if p.warning else log.error
+            emit("map problem", file=p.file, line=p.line, column=p.column, path=p.path, via=p.via,
+                 message=p.message, hint=p.hint, text=str(p))
+        else:
+            print(p, file=sys.stderr)
     return any(not p.warning for p in problems)
 
 
@@ -317,8 +323,12 @@ def main(argv: list[str] | None = None) -> int:
         return EX_USAGE
     path = config_path(args.config)
     config, problems = validate(path)
-    if report(problems) or config is None:
-        print(f"gatewayd: {path}: invalid map, not starting", file=sys.stderr)
+    as_json = args.log == "json"
+    if report(problems, as_json=as_json) or config is None:
+        if as_json:
+            log.error("invalid map, not starting", map=str(path), errors=sum(1 for p in problems if not p.warning))
+        else:
+            print(f"gatewayd: {path}: invalid map, not starting", file=sys.stderr)
         return EX_CONFIG
     if args.check:
         return 0

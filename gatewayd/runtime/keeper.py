@@ -119,10 +119,9 @@ class SegmentKeeper:
             if slot.shm is None or not (check or slot.shm.created):
                 continue
             try:
-                if check and slot.shm.check():
-                    self._log.warning("segment re-created", segment=slot.segment.name)
-                    if slot.tracker is not None:
-                        slot.tracker.rebaseline()
+                # A re-creation is logged once, by the segment (segment_recreated).
+                if check and slot.shm.check() and slot.tracker is not None:
+                    slot.tracker.rebaseline()
                 if slot.tracker is not None and slot.shm.created:
                     # A fresh command segment starts out holding the safe values the device gets first.
                     seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}

@@ -16,6 +16,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import structlog
+
+log = structlog.get_logger()
+
 COALESCE = 0.001  # seconds: entries due this close after the earliest are served by the same wake-up
 
 
@@ -82,15 +86,18 @@ class Scheduler:
         horizon = self._running().time() + COALESCE
         due = [e for e in self._entries if e.when <= horizon]
         self._entries = [e for e in self._entries if e.when > horizon and not e.cancelled]
-        for entry in due:
-            if not entry.cancelled:
-                entry.callback()  # may add entries (a grid's next slot), arming the timer anew
-        if self._entries and self._timer is None:
-            self._arm(min(e.deadline for e in self._entries))
-        elif self._entries:
-            earliest = min(e.deadline for e in self._entries)
-            if earliest < self._armed_for:
-                self._arm(earliest)
+        try:
+            for entry in due:
+                if not entry.cancelled:
+                    try:
+                        entry.callback()  # may add entries (a grid's next slot), arming the timer anew
+                    except Exception:  # one bad callback must not stop every device's timer
+                        log.exception("scheduler callback failed", callback=repr(entry.callback))
+        finally:
+            if self._entries:
+                earliest = min(e.deadline for e in self._entries)
+                if self._timer is None or earliest < self._armed_for:
+                    self._arm(earliest)
 
     def close(self) -> None:
         """Forget everything pending (the Gateway stopped)."""
