@@ -19,6 +19,7 @@ import contextlib
 import sys
 import tempfile
 import time
+from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,21 @@ from gatewayd.config import load
 from gatewayd.ctl.control_client import request
 from gatewayd.model import Config
 from gatewayd.shm.client import unlink
-from tools.bench.common import Figure, Stat, child, cpu_ns, ratios, read_line, standalone, suffix, tail, until
+from tools.bench.common import (
+    REPO,
+    Figure,
+    Stat,
+    child,
+    cpu_ns,
+    python_env,
+    ratios,
+    read_line,
+    standalone,
+    stop,
+    suffix,
+    tail,
+    until,
+)
 from tools.bench.rss import demo_copy, start_sims
 
 WARMUP_POLLS = 20  # of each device, before the window opens
@@ -53,53 +68,70 @@ async def _enable_wheels(map_path: Path, ctl: str) -> None:
     await until(enabled, 30.0, "the wheel drives to take the enable")
 
 
-async def measure(tmp: Path, ports: dict[str, int], loop: str, seconds: float) -> tuple[float, str]:
-    """(CPU seconds per wall second, the loop the daemon reported) of gatewayd on a demo copy under `loop`."""
+Status = Callable[[], Awaitable[dict[str, Any]]]
+
+
+@contextlib.asynccontextmanager
+async def warm_demo(tmp: Path, ports: dict[str, int], daemon_args: tuple[str, ...] = (),
+                    checkout: Path | None = None) -> AsyncIterator[tuple[asyncio.subprocess.Process, Status]]:
+    """A gatewayd on a fresh demo copy, its wheels enabled and both holds running, every device GOOD and warm:
+    (the daemon's process, its status); stopped and its segments removed on leaving. `checkout`: run the
+    daemon of that tree (cwd and PYTHONPATH) instead of this one's."""
     sfx = suffix()
     map_path = tmp / f"{sfx}.yaml"
     map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp))
     config = load(map_path)
     socket = str(tmp / f"{sfx}.sock")
     log = open(tmp / f"{sfx}.log", "wb")  # noqa: SIM115 - closed below, after the child is gone
+    env = {**python_env(), "STATE_DIRECTORY": str(tmp)}
+    if checkout is not None:
+        env["PYTHONPATH"] = str(checkout)
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(map_path), "--control-socket", socket,
+        "--log", "json", *daemon_args, cwd=checkout or REPO, env=env, stdin=asyncio.subprocess.DEVNULL,
+        stdout=log, stderr=asyncio.subprocess.STDOUT)
     try:
-        args = ("-m", "gatewayd.runtime.daemon", "--config", str(map_path), "--control-socket", socket,
-                "--log", "json", "--loop", loop)
-        async with child(*args, stdout=log) as proc:
+        async def status() -> dict[str, Any]:
+            if proc.returncode is not None:
+                raise RuntimeError(f"gatewayd exited {proc.returncode}:\n{tail(log.name)}")
+            reply: dict[str, Any] = (await request(socket, "status"))["status"]
+            return reply
 
-            async def status() -> dict[str, Any]:
-                if proc.returncode is not None:
-                    raise RuntimeError(f"gatewayd exited {proc.returncode}:\n{tail(log.name)}")
-                reply: dict[str, Any] = (await request(socket, "status"))["status"]
-                return reply
+        async def answering() -> bool:
+            return bool(await status())
 
-            async def answering() -> bool:
-                return bool(await status())
+        await until(answering, 60.0, "gatewayd to answer")
+        await _enable_wheels(map_path, _segment(config, "wheel", "_ctl"))
+        holds = (("write", _segment(config, "conveyor_cmd"), "speed_setpoint=1.2", "--hold"),
+                 ("write", _segment(config, "wheel", "_cmd"), "linear=0.2", "angular=0.0", "--hold"))
+        async with contextlib.AsyncExitStack() as stack:
+            for hold in holds:
+                await stack.enter_async_context(
+                    child("-m", "gatewayd.ctl.main", "--config", str(map_path), *hold,
+                          stdout=asyncio.subprocess.DEVNULL))
 
-            await until(answering, 60.0, "gatewayd to answer")
-            await _enable_wheels(map_path, _segment(config, "wheel", "_ctl"))
-            holds = (("write", _segment(config, "conveyor_cmd"), "speed_setpoint=1.2", "--hold"),
-                     ("write", _segment(config, "wheel", "_cmd"), "linear=0.2", "angular=0.0", "--hold"))
-            async with contextlib.AsyncExitStack() as stack:
-                for hold in holds:
-                    await stack.enter_async_context(
-                        child("-m", "gatewayd.ctl.main", "--config", str(map_path), *hold,
-                              stdout=asyncio.subprocess.DEVNULL))
+            async def warm() -> bool:
+                devices = (await status())["devices"]
+                return all(d["polls"] >= WARMUP_POLLS and d["state"] == "GOOD" for d in devices.values())
 
-                async def warm() -> bool:
-                    devices = (await status())["devices"]
-                    return all(d["polls"] >= WARMUP_POLLS and d["state"] == "GOOD" for d in devices.values())
-
-                await until(warm, 60.0, "every demo device GOOD")
-                reported = str((await status())["loop"])
-                cpu0, wall0 = cpu_ns(proc.pid), time.monotonic()
-                await asyncio.sleep(seconds)  # the measuring window: the daemon runs, we only read its clock
-                cpu1, wall1 = cpu_ns(proc.pid), time.monotonic()
-                await status()  # still alive at the end of the window
-            return (cpu1 - cpu0) / 1e9 / (wall1 - wall0), reported
+            await until(warm, 60.0, "every demo device GOOD")
+            yield proc, status
     finally:
+        await stop(proc)
         log.close()
         for _, segment in config.segments():
             unlink(segment.name)
+
+
+async def measure(tmp: Path, ports: dict[str, int], loop: str, seconds: float) -> tuple[float, str]:
+    """(CPU seconds per wall second, the loop the daemon reported) of gatewayd on a demo copy under `loop`."""
+    async with warm_demo(tmp, ports, ("--loop", loop)) as (proc, status):
+        reported = str((await status())["loop"])
+        cpu0, wall0 = cpu_ns(proc.pid), time.monotonic()
+        await asyncio.sleep(seconds)  # the measuring window: the daemon runs, we only read its clock
+        cpu1, wall1 = cpu_ns(proc.pid), time.monotonic()
+        await status()  # still alive at the end of the window
+    return (cpu1 - cpu0) / 1e9 / (wall1 - wall0), reported
 
 
 async def run_loops(seconds: float, reps: int) -> list[Figure]:

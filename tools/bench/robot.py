@@ -17,20 +17,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-from gatewayd.config import load
-from gatewayd.ctl.control_client import request
-from gatewayd.shm.client import unlink
-from tools.bench.common import REPO, Figure, Stat, child, cpu_ns, ratios, read_line, standalone, stop, suffix, until
-from tools.bench.loops import WARMUP_POLLS, _enable_wheels, _segment
-from tools.bench.rss import demo_copy, start_sims
+from tools.bench.common import REPO, Figure, Stat, child, cpu_ns, ratios, read_line, standalone
+from tools.bench.loops import warm_demo
+from tools.bench.rss import start_sims
 
 BASE = "20fec2a"  # main before this round's board-budget work (issue 11)
 
@@ -48,51 +43,13 @@ def switches(pid: int) -> int:
 
 async def measure(tmp: Path, ports: dict[str, int], checkout: Path, seconds: float) -> tuple[float, float]:
     """(% of a CPU, wake-ups per second) of the daemon of `checkout` on a demo copy."""
-    sfx = suffix()
-    map_path = tmp / f"{sfx}.yaml"
-    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp))
-    config = load(map_path)
-    socket = str(tmp / f"{sfx}.sock")
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(checkout), "STATE_DIRECTORY": str(tmp)}
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "gatewayd.runtime.daemon", "--config", str(map_path), "--control-socket", socket,
-        "--log", "json", cwd=checkout, env=env, stdin=asyncio.subprocess.DEVNULL,
-        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL)
-    try:
-        async def status() -> dict[str, Any]:
-            if proc.returncode is not None:
-                raise RuntimeError(f"gatewayd of {checkout} exited {proc.returncode}")
-            reply: dict[str, Any] = (await request(socket, "status"))["status"]
-            return reply
-
-        async def answering() -> bool:
-            return bool(await status())
-
-        await until(answering, 60.0, "gatewayd to answer")
-        await _enable_wheels(map_path, _segment(config, "wheel", "_ctl"))
-        holds = (("write", _segment(config, "conveyor_cmd"), "speed_setpoint=1.2", "--hold"),
-                 ("write", _segment(config, "wheel", "_cmd"), "linear=0.2", "angular=0.0", "--hold"))
-        async with contextlib.AsyncExitStack() as stack:
-            for hold in holds:
-                await stack.enter_async_context(
-                    child("-m", "gatewayd.ctl.main", "--config", str(map_path), *hold,
-                          stdout=asyncio.subprocess.DEVNULL))
-
-            async def warm() -> bool:
-                devices = (await status())["devices"]
-                return all(d["polls"] >= WARMUP_POLLS and d["state"] == "GOOD" for d in devices.values())
-
-            await until(warm, 60.0, "every demo device GOOD")
-            cpu0, sw0, wall0 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
-            await asyncio.sleep(seconds)  # the window: the daemon runs, we only read its counters
-            cpu1, sw1, wall1 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
-            await status()  # still alive at the end of the window
-        wall = wall1 - wall0
-        return (cpu1 - cpu0) / 1e9 / wall * 100, (sw1 - sw0) / wall
-    finally:
-        await stop(proc)
-        for _, segment in config.segments():
-            unlink(segment.name)
+    async with warm_demo(tmp, ports, checkout=checkout) as (proc, status):
+        cpu0, sw0, wall0 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
+        await asyncio.sleep(seconds)  # the window: the daemon runs, we only read its counters
+        cpu1, sw1, wall1 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
+        await status()  # still alive at the end of the window
+    wall = wall1 - wall0
+    return (cpu1 - cpu0) / 1e9 / wall * 100, (sw1 - sw0) / wall
 
 
 async def run_robot(base: str, seconds: float, reps: int) -> list[Figure]:
