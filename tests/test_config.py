@@ -449,3 +449,18 @@ def test_damaged_issue_map_never_crashes_the_parser(data: st.DataObject) -> None
     config, problems = validate_text(text)
     assert config is not None or problems
     assert all(1 <= p.line <= len(lines) + 1 and p.column >= 1 for p in problems)
+
+
+def test_world_writable_segment_mode_is_warned_about() -> None:
+    """shm.mode with the others' write bit loads, with a located warning: any local user could forge commands
+    and truncate a semaphore file under every process that maps it."""
+    from gatewayd.config.parse import parse_map
+
+    text = ('gateway:\n  shm: {mode: "0666"}\nbuses:\n  plc: {kind: modbus_tcp, host: 127.0.0.1}\n'
+            "devices:\n  d:\n    bus: plc\n    segments:\n      s:\n        direction: to_ros\n"
+            "        fields: {v: {type: UINT, from: {holding: 0}}}\n")
+    config, problems = parse_map(text, "t.yaml")
+    assert config is not None
+    (warning,) = [p for p in problems if p.path == "gateway.shm.mode"]
+    assert warning.warning and (warning.line, warning.column) == (2, 15) and "every local user" in warning.message
+    assert parse_map(text.replace('"0666"', '"0660"'), "t.yaml")[1] == []

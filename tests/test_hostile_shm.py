@@ -165,3 +165,39 @@ async def _count(rig: Rig, key: str) -> bool:
 
 async def _failed(rig: Rig) -> bool:
     return bool((await seg_status(rig, "state"))["error"])
+
+
+class Recording(SimServer):
+    """The PLC simulator, remembering every value written to the setpoint register, in order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.setpoints: list[float] = []
+
+    async def on_write(self, unit: int, table: Table, address: int, values: tuple[int, ...]) -> None:
+        if table is Table.HOLDING and address == SETPOINT.address:
+            self.setpoints.append(await self.get(SETPOINT))
+
+
+@pytest.mark.timeout(60)
+async def test_command_segment_lost_while_offline_is_not_replayed(tmp_path: Path) -> None:
+    """The command segment lost while the PLC is unreachable: when the PLC answers again it gets the safe value
+    only; the old 1.5, which no writer can refresh any more, is never replayed (it used to be, for a moment)."""
+    async with Recording() as plc, Rig(tmp_path, MAP, plc=plc.port) as rig:
+        await polling(rig, "conveyor", "state")
+        name = rig.name("cmd")
+        assert await cmd(rig, name, "speed_setpoint=1.5") == 0
+        await plc.stop()
+        await until(lambda: rig.segment("conveyor", "state")["quality"] == "COMM_LOST", 10, "COMM_LOST")
+        data = SHM / name
+        try:
+            squat(data)
+            await until(lambda: any(e.get("event") == "command segment unavailable: safe values written"
+                                    for e in rig.events()), 5, "the loss noticed while offline")
+            plc.setpoints.clear()
+            await plc.start()
+            await polling(rig, "conveyor", "state")
+            await until(lambda: plc.setpoints, 5, "the restore's writes")
+        finally:
+            clear(data)
+        assert 1.5 not in plc.setpoints and plc.setpoints[-1] == 0.0, plc.setpoints

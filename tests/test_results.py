@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import signal
+import subprocess
 import sys
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
@@ -166,14 +168,20 @@ SHIPPED_EDS = REPO / "gatewayd" / "data" / "drives" / "servo.eds"
 
 
 @pytest.fixture
-def drives(tmp_path: Path) -> Iterator[Path]:
+def drive_sim(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], Path]]:
+    """The two-drive simulator behind an slcan pty (SIGUSR1 faults node 2, the left drive)."""
     link = tmp_path / "slcan0"
     proc = start_sim(link)
     try:
-        yield link
+        yield proc, link
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+@pytest.fixture
+def drives(drive_sim: tuple[subprocess.Popen[bytes], Path]) -> Path:
+    return drive_sim[1]
 
 
 def can_rig(tmp_path: Path, link: Path, *, deadman: str = "1500ms", eds: Path = SHIPPED_EDS) -> Rig:
@@ -276,3 +284,20 @@ async def test_twist_beyond_int32_without_any_limit_is_refused(tmp_path: Path, d
         await hold_twist(rig, "0.2", lambda: abs(wheel(rig, "left_velocity") - 2.0) < 0.05, "wheels at 2 rad/s")
         await hold_twist(rig, "1e6", lambda: result(rig, "wheels", name) == "REFUSED"
                          and wheel(rig, "left_velocity") == 0.0, "refused and stopped")
+
+
+@pytest.mark.timeout(90)
+async def test_one_drive_faulted_stops_both_instead_of_spinning(
+        tmp_path: Path, drive_sim: tuple[subprocess.Popen[bytes], Path]) -> None:
+    """The left drive faults while both run at 1 rad/s: the next twist is REFUSED and the right wheel goes to zero
+    with it (it used to keep 1 rad/s, the left having refused first: the robot spun, the result said REFUSED)."""
+    proc, link = drive_sim
+    async with can_rig(tmp_path, link) as rig:
+        await booted(rig)
+        await enable(rig)
+        name = f"{rig.name('wheel')}_cmd"
+        await hold_twist(rig, "0.1", lambda: abs(wheel(rig, "right_velocity") - 1.0) < 0.05, "both at 1 rad/s")
+        proc.send_signal(signal.SIGUSR1)
+        await until(lambda: wheel(rig, "left_state") == "fault", 5, "the left drive's fault")
+        await hold_twist(rig, "0.2", lambda: result(rig, "wheels", name) == "REFUSED"
+                         and wheel(rig, "right_velocity") == 0.0, "refused, and the right wheel stopped too")

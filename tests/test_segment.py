@@ -234,6 +234,32 @@ async def test_client_write_wraps_the_writer_seq_at_2_64(name: str) -> None:
     seg.close()
 
 
+def test_a_truncated_semaphore_file_is_dropped_not_touched(name: str) -> None:
+    """Its owner truncating a mapped semaphore file to 0 bytes would SIGBUS the daemon at its next sem_wait: the
+    segment check drops the handle instead (run in a child: on the old code the child died of SIGBUS)."""
+    script = f"""
+import os, sys
+from gatewayd.errors import SegmentError
+from gatewayd.model import Direction, Quality
+from tests.test_segment import FAST, STATE, layout
+from gatewayd.shm.segment import Segment
+seg = Segment(layout(STATE, {name!r}), Direction.TO_ROS, FAST)
+seg.open()
+os.truncate("/dev/shm/sem.{name}", 0)
+try:
+    seg.check()
+except SegmentError as exc:
+    print("dropped:", exc)
+    seg.close()
+    sys.exit(0)
+seg.try_publish(bytes(seg.layout.size), Quality.GOOD)
+print("touched it and lived")
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30,
+                          cwd=Path(__file__).resolve().parent.parent, check=False)
+    assert proc.returncode == 0 and "dropped: segment" in proc.stdout, (proc.returncode, proc.stdout, proc.stderr)
+
+
 def test_client_refuses_a_layout_the_daemon_does_not_run(name: str) -> None:
     """Writing with a map whose struct differs from the running daemon's is refused before any byte changes."""
     seg = opened(CMD, name)

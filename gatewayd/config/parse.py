@@ -117,6 +117,10 @@ def _mode(report: Report, node: MapNode, path: str) -> int | None:
     if mode & 0o600 != 0o600:
         report.error(value, path, f"mode {value.value} does not let gatewayd (the owner) read and write")
         return None
+    if mode & 0o002:
+        report.warn(value, path, f"mode {value.value} lets every local user write the segments: any of them can "
+                    "forge commands, and truncating a semaphore file can crash the processes that map it",
+                    'share a group instead: gateway.shm.group, with mode "0660"')
     return mode
 
 

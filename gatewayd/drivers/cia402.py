@@ -150,10 +150,16 @@ class DriveGroup:
             for drive in self.drives.values():
                 drive.set_velocity(0.0)
             return Result.REFUSED
-        following = all(self.drives[role].set_velocity(speed) for role, speed in speeds.items()
-                        if role in self.drives)
-        if not following:
+        # All or none: one drive not enabled must not leave another running its previous command (or take the
+        # new one alone: a diff drive would spin) while the result says REFUSED; then every drive goes to zero.
+        ready = all(d.goal is sw.Goal.ENABLED and d.state is sw.State.ENABLED for d in self.drives.values())
+        if not ready and any(speed != 0.0 for speed in speeds.values()):
+            for drive in self.drives.values():
+                drive.set_velocity(0.0)
             return Result.REFUSED
+        for role, speed in speeds.items():
+            if role in self.drives:
+                self.drives[role].set_velocity(speed)
         return Result.CLAMPED if clamped else Result.APPLIED
 
     def _speeds(self, values: Mapping[str, Value]) -> tuple[dict[str, float], bool]:
@@ -181,7 +187,7 @@ class DriveGroup:
                 clamped = speeds["drive"] != v
         for role, speed in speeds.items():
             counts = sw.to_counts(speed, s.encoder_cpr, s.gear_ratio)
-            if not sw.INT32_MIN <= counts <= sw.INT32_MAX:
+            if not -sw.INT32_MAX <= counts <= sw.INT32_MAX:  # symmetric: an inverted drive negates it
                 raise ValueError(f"{role} wheel speed {speed:g} rad/s is {counts} increments/s: beyond int32")
         return speeds, clamped
 

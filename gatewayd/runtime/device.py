@@ -309,8 +309,13 @@ class DeviceTask:
                     assert slot.tracker is not None
                     slot.tracker.segment_lost()  # nothing commanded before the crash may come back by itself
                     await self._write(slot, slot.tracker.safe_values(), command=False, safe=True)
+            await self._outputs.show_held_all()
         except Exception as exc:  # a crashed task's last act must not crash the supervisor too
             self._log.error("SAFE VALUES NOT WRITTEN after a crash", error=repr(exc))
+
+    async def release(self, names: set[str]) -> None:
+        """Safe values for these command segments, which a reload drops (raises what the bus raises)."""
+        await self._outputs.release(names, "dropped by a reload")
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (used when a reload replaces us)."""

@@ -154,7 +154,18 @@ class Gateway:
                 continue
             if prev is not None:
                 old_task = await self._stop_device(device.name, safe=False)
-                self._start_device(device, new, old_task)
+                kept_names = {s.name for s in device.segments}
+                dropped = {s.name for s in prev.device.segments if s.name not in kept_names}
+                if dropped:  # no task will look at them again: their commands must not stand unguarded
+                    await self._release(old_task, dropped)
+                try:
+                    self._start_device(device, new, old_task)
+                except Exception:  # a device the new map cannot start must not be left running unwatched
+                    log.exception("device could not be restarted with the new map; stopped with safe values",
+                                  device=device.name)
+                    await old_task.stop()
+                    stopped.append(device.name)
+                    continue
                 old_task.close_segments()
                 restarted.append(device.name)
             else:
@@ -170,6 +181,16 @@ class Gateway:
         log.info("map reloaded", kept=report.kept, started=report.started, restarted=report.restarted,
                  stopped=report.stopped)
         return report
+
+    @staticmethod
+    async def _release(task: Task, names: set[str]) -> None:
+        """Safe values for command segments a reload drops from a restarted device (bounded, logged)."""
+        try:
+            async with asyncio.timeout(max(1.0, task.cycle_budget)):
+                await task.release(names)
+        except Exception as exc:  # reported; the reload goes on
+            log.error("SAFE VALUES NOT WRITTEN for segments the new map drops", device=task.device.name,
+                      segments=sorted(names), error=repr(exc))
 
     @staticmethod
     def _same(a: Device, old: Config, b: Device, new: Config) -> bool:

@@ -104,6 +104,8 @@ class SegmentKeeper:
             prev = by_name.get(slot.segment.name)
             if prev is not None and prev.shm is not None and prev.layout == slot.layout:
                 slot.shm, prev.shm = prev.shm, None
+                # What the sidecar says, so freshness can turn it STALE if the new task never publishes.
+                slot.quality, slot.last_good = prev.quality, prev.last_good
         return by_name
 
     async def maintain(self) -> None:

@@ -146,12 +146,16 @@ class Outputs:
         for slot in self._slots:
             if slot.tracker is None:
                 continue
+            if online and slot.safe_pending:  # a safe stop the device did not take yet: again, before anything
+                await self._run(self.safe_stop(slot, slot.safe_pending))
             snap = await self._guard(slot, slot.shm.read()) if slot.shm is not None else None
             if snap is None:
-                if online and slot.tracker.segment_lost():
+                # Offline too: nothing commanded through a segment no writer can reach may be replayed later.
+                if slot.tracker.segment_lost():
                     self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
-                                    error=slot.error)
-                    await self._run(self.safe_stop(slot, "command segment unavailable"))
+                                    error=slot.error, online=online)
+                    if online:
+                        await self._run(self.safe_stop(slot, "command segment unavailable"))
                 continue
             assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
@@ -162,6 +166,7 @@ class Outputs:
                 await self._show_held(slot)
                 continue  # the writer's last result stands: safe values are not its command
             if not decision.writes and not decision.seq_advanced:
+                await self._show_held(slot)  # a no-op unless it changed (a reopened segment's new sidecar)
                 continue
             if not online:
                 if decision.writes:
@@ -183,16 +188,35 @@ class Outputs:
             slot.written = True  # the report carried the heartbeat
             await self._show_held(slot)
 
+    async def show_held_all(self) -> None:
+        """Every command segment's sidecar says whether its device holds the safe values (after a failsafe)."""
+        for slot in self._slots:
+            await self._show_held(slot)
+
+    async def release(self, names: set[str], reason: str) -> None:
+        """Safe values (and the halt) for these command segments, e.g. the ones a reload drops from the map:
+        no task will look at them again, so no deadman would ever stop what they commanded."""
+        for slot in self._slots:
+            if slot.tracker is not None and slot.segment.name in names:
+                await self._run(self.safe_stop(slot, reason))
+
     async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
         slot.result = await self.write(slot, values, atomic=True)
 
     async def safe_stop(self, slot: Slot, reason: str) -> None:
-        """The segment's safe values, then the protocol's halt (deadman, a lost command segment, a crash)."""
+        """The segment's safe values, then the protocol's halt (deadman, a lost command segment, a crash); the
+        halt is tried even when the safe write failed. Until the device took the safe values, the slot keeps
+        `safe_pending` and every look tries again (a one-shot stop must not be lost to one DEVICE_ERROR)."""
         assert slot.tracker is not None
-        if safe := slot.tracker.safe_values():
-            await self.write(slot, safe, command=False, safe=True)
-        if self._halt is not None:
-            await self._halt(f"{slot.segment.name}: {reason}")
+        slot.safe_pending = reason
+        try:
+            safe = slot.tracker.safe_values()
+            if safe and await self.write(slot, safe, command=False, safe=True) not in (Result.APPLIED, Result.CLAMPED):
+                return
+            slot.safe_pending = None
+        finally:
+            if self._halt is not None:
+                await self._halt(f"{slot.segment.name}: {reason}")
 
     async def write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
                     safe: bool = False) -> Result:
@@ -237,9 +261,9 @@ class Outputs:
                 return Result.DEVICE_ERROR
             worst = max(worst, sent)
             results = {n: max(r, sent) for n, r in results.items()}
-        if safe:
-            if worst in (Result.APPLIED, Result.CLAMPED):
-                tracker.applied_safe({n: v for n, v in values.items() if results.get(n) is not Result.REFUSED})
+        if safe:  # per field: what the device took is what it holds
+            taken = (Result.APPLIED, Result.CLAMPED)
+            tracker.applied_safe({n: v for n, v in values.items() if results.get(n) in taken})
         else:
             tracker.settle(values, results, command=command)
         return worst

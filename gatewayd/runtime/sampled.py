@@ -360,37 +360,60 @@ class SampleDeviceTask:
         Called after run() returned at a cycle boundary. A failure is logged at ERROR: the device then keeps
         its last command (a CANopen drive still stops by itself when gatewayd's heartbeat ends)."""
         if self._started and self._driver is not None:
-            try:
-                async with asyncio.timeout(self._timeout * (2 + len(self._slots))):
-                    for slot in self._slots:
-                        if slot.tracker is not None and slot.tracker.safe_values():
-                            await self._write(slot, slot.tracker.safe_values())
-                    await self._driver.halt("gatewayd stopping")
+            if await self._safe_stop_all("gatewayd stopping"):
                 self._log.info("device halted")
-            except (GatewayError, TimeoutError) as exc:
-                self._log.error("SAFE STOP NOT CONFIRMED at stop: the device keeps its last command",
-                                error=str(exc) or "timed out")
+            else:
+                self._log.error("SAFE STOP NOT CONFIRMED at stop: the device keeps its last command")
         await self._close_driver()
         for task in list(self._background):
             task.cancel()
         await self._segments.close_all(mark_lost=True)
 
-    async def failsafe(self) -> None:
-        """After a crash of this task: safe values and the protocol's halt now, bounded; never raises. The
-        driver is restarted (and the outputs restored from safe values) when the supervisor runs us again."""
+    async def _safe_stop_all(self, reason: str) -> bool:
+        """Safe values of every command segment, then the halt, each step bounded and tried on its own (one
+        that fails does not skip the others, nor the halt); True if every step was confirmed."""
+        assert self._driver is not None
+        confirmed = True
+        for slot in self._slots:
+            if slot.tracker is None or not slot.tracker.safe_values():
+                continue
+            try:
+                async with asyncio.timeout(self._timeout * 2):
+                    result = await self._write(slot, slot.tracker.safe_values(), command=False, safe=True)
+                confirmed = confirmed and result in (Result.APPLIED, Result.CLAMPED)
+            except Exception as exc:  # the next steps must run whatever this one did
+                confirmed = False
+                self._log.error("safe values not written", segment=slot.segment.name, error=repr(exc))
         try:
-            async with asyncio.timeout(self._timeout * (2 + len(self._slots))):
-                if self._driver is not None and self._started:
-                    for slot in self._slots:
-                        if slot.tracker is not None:
-                            slot.tracker.segment_lost()
-                            if safe := slot.tracker.safe_values():
-                                await self._write(slot, safe, command=False, safe=True)
-                    await self._driver.halt("device task crashed")
-                await self._close_driver()
+            async with asyncio.timeout(self._timeout * 2):
+                await self._driver.halt(reason)
+        except Exception as exc:
+            confirmed = False
+            self._log.error("halt not confirmed", error=repr(exc))
+        return confirmed
+
+    async def failsafe(self) -> None:
+        """After a crash of this task: safe values and the protocol's halt now, each step on its own; never
+        raises. The driver is restarted (and the outputs restored from safe values) when the supervisor runs us
+        again."""
+        for slot in self._slots:
+            if slot.tracker is not None:
+                slot.tracker.segment_lost()  # nothing commanded before the crash may come back by itself
+        try:
+            if self._driver is not None and self._started and not await self._safe_stop_all("device task crashed"):
+                self._log.error("SAFE STOP NOT CONFIRMED after a crash")
+            await self._outputs.show_held_all()
         except Exception as exc:  # a crashed task's last act must not crash the supervisor too
             self._log.error("SAFE STOP NOT CONFIRMED after a crash", error=repr(exc))
+        try:
+            await self._close_driver()
+        except Exception as exc:
+            self._log.error("driver close failed after a crash", error=repr(exc))
         self._restore = True
+
+    async def release(self, names: set[str]) -> None:
+        """Safe values for these command segments, which a reload drops (raises what the bus raises)."""
+        await self._outputs.release(names, "dropped by a reload")
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (a reload replaces us)."""

@@ -50,6 +50,7 @@ class Slot:
     tracker: CommandTracker | None = None
     result: Result = Result.NONE
     written: bool = False  # the sidecar was written (with a fresh heartbeat) during the current cycle
+    safe_pending: str | None = None  # why a safe stop is due that the device has not taken yet
     decoders: tuple[tuple[str, Callable[[RegisterImage], Value]], ...] = ()
     counters: SegmentStats = field(default_factory=SegmentStats)  # kept across reopens of the segment
 

@@ -58,6 +58,7 @@ def open_sem(segment: str, access: Access, log: Warn) -> tuple[posix_ipc.Semapho
     if not created:
         try:
             vet_semaphore(segment, str(path), access)  # replaced between the look and the open
+            _check_mapped(segment, str(path))
         except SegmentError:
             sem.close()
             raise
@@ -86,6 +87,20 @@ def vet_semaphore(segment: str, path: str, access: Access) -> None:
                            "root nor a member of the segments' group; refused, since its owner could truncate it "
                            "and crash gatewayd. Remove it (gatewayctl clean), or set gateway.shm.group to a group "
                            "both sides share")
+
+
+def _check_mapped(segment: str, path: str) -> None:
+    """SegmentError unless every mapping of `path` in this process is of the file now at `path` (vetted just
+    before): a file swapped in between the vetting and glibc's open would otherwise stay mapped unvetted."""
+    try:
+        now = os.stat(path).st_ino
+        with open("/proc/self/maps") as maps:
+            mapped = {int(line.split()[4]) for line in maps if line.rstrip("\n").endswith(" " + path)}
+    except (OSError, ValueError, IndexError):
+        return  # no /proc (not Linux as deployed): the path checks are all there is
+    foreign = mapped - {now}
+    if foreign and now not in mapped:
+        raise SegmentError(f"segment {segment}: {path} was replaced while it was being opened; refused")
 
 
 def _trusted(st: os.stat_result, access: Access) -> bool:

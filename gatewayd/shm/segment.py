@@ -408,8 +408,12 @@ class Segment:
         mode = self._access().mode
         if (sem_ino == h.sem_ino and d.st_nlink and m.st_nlink and d.st_size == self._layout.size
                 and m.st_size == sidecar.SIZE and d.st_mode & 0o7777 == mode and m.st_mode & 0o7777 == mode
-                and sem_st is not None and sem_st.st_mode & 0o7777 == mode):
+                and sem_st is not None and sem_st.st_mode & 0o7777 == mode and sem_st.st_size > 0):
             return False
+        if sem_st is not None and sem_ino == h.sem_ino and sem_st.st_size == 0:
+            # Our mapped semaphore's file was truncated (by its owner): the next sem_* call would be SIGBUS.
+            # Drop the handle without touching it; the segment is reopened (and the file vetted) later.
+            raise SegmentError(f"segment {self.name}: its semaphore file was truncated to 0 bytes; dropped")
         self._restore_modes(h, (d, m, sem_st if sem_ino == h.sem_ino else None), mode)
         repairs: list[str] = []
         if sem_ino is None or sem_ino != h.sem_ino:
