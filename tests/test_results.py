@@ -301,3 +301,22 @@ async def test_one_drive_faulted_stops_both_instead_of_spinning(
         await until(lambda: wheel(rig, "left_state") == "fault", 5, "the left drive's fault")
         await hold_twist(rig, "0.2", lambda: result(rig, "wheels", name) == "REFUSED"
                          and wheel(rig, "right_velocity") == 0.0, "refused, and the right wheel stopped too")
+
+
+@pytest.mark.timeout(60)
+async def test_reload_that_drops_a_command_segment_writes_its_safe_values(tmp_path: Path, plc: SimServer) -> None:
+    """SIGHUP with a map that drops the command segment of a device: that segment's command (1.5, with a 30 s
+    deadman nobody will run any more) is replaced by its safe value (it used to stand unguarded)."""
+    async with modbus_rig(tmp_path, plc) as rig:
+        await polling(rig)
+        assert await cmd(rig, rig.name("cmd"), "speed_setpoint=1.5") == 0
+        assert await plc.get(SETPOINT) == 1.5
+        without_cmd = MODBUS_MAP[:MODBUS_MAP.index("      cmd_{sfx}:")]
+        rig.write_map(without_cmd, plc=plc.port)
+        rig.signal(signal.SIGHUP)
+        await until(lambda: any(e.get("event") == "map reloaded" for e in rig.events()), 10, "the reload")
+        await until(lambda: _setpoint_is(plc, 0.0), 5, "the dropped segment's safe value at the PLC")
+
+
+async def _setpoint_is(plc: SimServer, value: float) -> bool:
+    return await plc.get(SETPOINT) == value
