@@ -4,6 +4,7 @@ pty, each against pymodbus's own server for it (tools/sim), on loopback."""
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -164,3 +165,39 @@ async def test_two_unit_ids_on_one_connection(pair: tuple[str, SimServer, Regist
     assert await words(driver, H, 1, 1, unit=1) == [1002]
     assert await words(driver, H, 1, 1, unit=2) == [7]
     assert driver.connected
+
+
+@pytest.mark.timeout(60)
+async def test_a_peer_that_stops_reading_costs_a_transport_error_not_a_hang() -> None:
+    """A Modbus TCP peer that accepts and never reads: once the send buffer is full, a request fails within its
+    timeout with TransportError (the link is no good), never hangs past it nor raises CancelledError (a shared
+    drain future, cancelled by one timeout, used to poison every later request)."""
+    from gatewayd.drivers.mbap import MbapDriver
+
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    driver = MbapDriver(ModbusTcpBus("stall", "127.0.0.1", listener.getsockname()[1], timeout=0.02))
+    await driver.connect()
+    # A small kernel send buffer, so the edge's own high-water mark is reached after ~250 requests, not ~10,000.
+    driver._edge._transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # type: ignore[union-attr]
+    peer, _ = listener.accept()  # pending already: the kernel accepted it
+    request = WriteRequest(H, 0, tuple(range(123)))
+    outcome: BaseException | None = None
+    try:
+        for _ in range(20_000):  # bounded: the buffers fill long before
+            started = time.monotonic()
+            try:
+                await asyncio.wait_for(driver.write(1, [request]), 5.0)
+            except DeviceTimeout:
+                continue
+            except BaseException as exc:  # what it is, is the point
+                outcome = exc
+                break
+        assert isinstance(outcome, TransportError) and "stopped reading" in str(outcome), repr(outcome)
+        assert time.monotonic() - started < 1.0
+    finally:
+        peer.close()
+        listener.close()
+        await driver.close()

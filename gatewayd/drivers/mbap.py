@@ -268,16 +268,28 @@ class MbapDriver:
             try:
                 edge.send(adu)
                 if edge.paused:
-                    await edge.drained()
+                    await self._drained(edge, limit)
                 return await reply
             finally:
                 self._awaited = None
                 stats.busy += _now() - start
+                if reply.done() and not reply.cancelled():
+                    reply.exception()  # retrieved: a timeout set while we waited on the send buffer is ours
         finally:
             if self._waiting:
                 self._next_turn()
             else:
                 self._busy = False
+
+    async def _drained(self, edge: StreamEdge | DatagramEdge, limit: float) -> None:
+        """The send buffer is full (the peer stopped reading): wait for it within the request's timeout, else
+        the link is no good, a TransportError (a reconnect), not a request that hangs past its deadline."""
+        try:
+            async with asyncio.timeout(limit):
+                await edge.drained()
+        except TimeoutError:
+            raise TransportError(f"{self._where}: the peer stopped reading (send buffer full for "
+                                 f"{limit * 1000:.0f} ms)") from None
 
     async def _wait_turn(self) -> None:
         """Wait until the request on the wire is done (requests of concurrent callers go in arrival order)."""

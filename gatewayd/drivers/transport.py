@@ -70,7 +70,9 @@ class _Edge:
             return
         if self._resumed is None:
             self._resumed = asyncio.get_running_loop().create_future()
-        await self._resumed
+        # Shielded: the future is shared by every waiter; one waiter's timeout cancelling it would make every
+        # later wait raise CancelledError in a task nobody cancelled.
+        await asyncio.shield(self._resumed)
 
     def close(self) -> None:
         """Close the edge; the receiver hears nothing of it, a waiter in `drained()` gets TransportError."""
@@ -113,6 +115,7 @@ class _Edge:
                 resumed.set_result(None)
             else:
                 resumed.set_exception(exc)
+                resumed.exception()  # waiters get it through their shield; with none left, it is not an error
 
 
 class StreamEdge(_Edge, asyncio.Protocol):
