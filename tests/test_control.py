@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import os
 import resource
+import socket
 import subprocess
 import sys
 import tempfile
@@ -127,6 +129,30 @@ async def test_idle_client_is_closed_after_the_timeout(sock_path: str) -> None:
         await until(lambda: server.stats.clients == 0, what="slot released")
         assert server.stats.timed_out == 1
     finally:
+        await server.close()
+
+
+async def test_clients_that_never_read_their_replies_do_not_keep_descriptors(sock_path: str) -> None:
+    """Clients pipelining requests and never reading the (big) replies are timed out and their descriptors
+    freed: close() used to wait to flush what nobody reads, keeping the fd and the replies (16 fds a round)."""
+    big = {"ok": True, "status": {f"d{i}": {"state": "GOOD", "polls": i} for i in range(400)}}
+    server = await _server(sock_path, lambda _request: big, idle_timeout=0.3)
+    held: list[socket.socket] = []
+    try:
+        before = len(os.listdir("/proc/self/fd"))
+        for _ in range(16):
+            client = socket.socket(socket.AF_UNIX)
+            client.connect(sock_path)
+            client.setblocking(False)
+            with contextlib.suppress(BlockingIOError):
+                client.send(b'{"cmd":"status"}\n' * 240)
+            held.append(client)
+        await until(lambda: server.stats.timed_out >= 16 and server.stats.clients == 0, 10.0, "all timed out")
+        # Our 16 client ends are still open; the server's ends of them must be gone.
+        await until(lambda: len(os.listdir("/proc/self/fd")) - before <= 16 + 2, 5.0, "the server's fds freed")
+    finally:
+        for client in held:
+            client.close()
         await server.close()
 
 

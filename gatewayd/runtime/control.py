@@ -258,7 +258,9 @@ class ControlServer:
         except (ConnectionError, TimeoutError):
             pass  # the client went away, or stopped reading its replies (counted where it timed out)
         finally:
-            writer.close()
+            # abort, not close: close() waits to flush what the client never reads, keeping the fd and the
+            # unsent replies for as long as the client holds its end open.
+            writer.transport.abort()
 
     async def _next_line(self, task: asyncio.Task[None], reader: asyncio.StreamReader) -> bytes:
         loop = asyncio.get_running_loop()
@@ -336,7 +338,7 @@ class ControlServer:
         tasks = list(self._tasks.items())
         for task, writer in tasks:
             if writer is not None:
-                writer.close()  # an idle client's readline() ends at once and its task returns
+                writer.transport.abort()  # an idle client's readline() ends at once and its task returns
             else:
                 task.cancel()
         if tasks:
