@@ -94,3 +94,22 @@ def test_open_commands_are_python_cans() -> None:
     assert {rate: code.decode() for rate, code in slcan.BITRATES.items()} == slcanBus._BITRATES
     with pytest.raises(ValueError, match="800000"):
         slcan.open_commands(800_000)
+
+
+def test_lines_that_are_not_classic_frames_are_counted_not_decoded() -> None:
+    """Ids beyond 11/29 bits, junk after the data (only a 4-digit timestamp may follow) and CAN FD lines are bad
+    lines, counted; an over-long line is dropped up to its CR, however the stream is cut (it used to resume
+    mid-line and decode its tail as a frame)."""
+    from gatewayd.codecs.slcan import Splitter
+
+    splitter = Splitter()
+    assert splitter.feed(b"tFFF0\rTFFFFFFFF0\rt12380011223344556677889\rd1230\r") == []
+    assert splitter.bad_lines == 4
+    with_stamp = splitter.feed(b"t1231AA1234\r")
+    assert [(m.arbitration_id, bytes(m.data)) for m in with_stamp] == [(0x123, b"\xaa")]
+    for cut in (60, 70, 75):
+        stream = b"x" * 70 + b"t0000\r" + b"t0010\r"
+        split = Splitter()
+        frames = split.feed(stream[:cut]) + split.feed(stream[cut:])
+        assert [m.arbitration_id for m in frames] == [0x001], cut
+        assert split.bad_lines == 1, cut

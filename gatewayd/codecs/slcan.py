@@ -63,11 +63,16 @@ def decode(line: bytes, timestamp: float = 0.0) -> can.Message | None:
         width, extended, remote = 3, False, True
     elif kind == 0x52:  # R
         width, extended, remote = 8, True, True
+    elif kind in _FD:  # CAN FD frames: not ours to decode, but not silently lost either
+        raise ValueError(f"CAN FD frame in {line[:32]!r}")
     else:
         return None
     ident = line[1 : 1 + width]
     if len(ident) != width or not _HEX.issuperset(ident):
         raise ValueError(f"bad id in {line[:32]!r}")
+    arbitration_id = int(ident, 16)
+    if arbitration_id > (0x1FFFFFFF if extended else 0x7FF):
+        raise ValueError(f"id {arbitration_id:#x} out of range in {line[:32]!r}")
     dlc = line[1 + width] - 0x30 if len(line) > 1 + width else -1
     if not 0 <= dlc <= 8:
         raise ValueError(f"bad length in {line[:32]!r}")
@@ -79,8 +84,14 @@ def decode(line: bytes, timestamp: float = 0.0) -> can.Message | None:
         if len(text) != 2 * dlc:
             raise ValueError(f"data shorter than its length in {line[:32]!r}")
         data = binascii.unhexlify(text)  # binascii.Error (a ValueError) on a non-hex digit
-    return can.Message(timestamp=timestamp, arbitration_id=int(ident, 16), is_extended_id=extended,
+    tail = line[2 + width + (0 if remote else 2 * dlc):]
+    if tail and (len(tail) != 4 or not _HEX.issuperset(tail)):  # nothing, or the adapter's 4-digit timestamp
+        raise ValueError(f"unexpected {tail[:16]!r} after the frame in {line[:32]!r}")
+    return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=extended,
                        is_remote_frame=remote, dlc=dlc, data=data, check=False)
+
+
+_FD = frozenset(b"dDbB")  # slcan's CAN FD frames (with and without bit-rate switch)
 
 
 class Splitter:
@@ -89,10 +100,11 @@ class Splitter:
     A malformed frame line, or more than MAX_LINE bytes without a CR, is garbage: counted in `bad_lines` and
     dropped up to the next CR, where decoding resumes. BEL (an adapter's error answer) ends a line like CR."""
 
-    __slots__ = ("_rest", "bad_lines")
+    __slots__ = ("_discarding", "_rest", "bad_lines")
 
     def __init__(self) -> None:
         self._rest = b""
+        self._discarding = False  # inside an over-long line: everything up to the next CR is dropped
         self.bad_lines = 0
 
     def feed(self, chunk: bytes, timestamp: float = 0.0) -> list[can.Message]:
@@ -101,9 +113,13 @@ class Splitter:
             chunk = chunk.replace(b"\a", CR)
         lines = (self._rest + chunk).split(CR) if self._rest else chunk.split(CR)
         rest = lines.pop()
-        if len(rest) > MAX_LINE:
-            self.bad_lines += 1
-            rest = b""
+        if self._discarding and lines:  # the over-long line ends at this chunk's first CR
+            lines.pop(0)
+            self._discarding = False
+        if self._discarding or len(rest) > MAX_LINE:
+            if not self._discarding:
+                self.bad_lines += 1
+            self._discarding, rest = True, b""
         self._rest = rest
         out: list[can.Message] = []
         for line in lines:

@@ -109,6 +109,9 @@ class SlcanPort:
             termios.tcflush(fd, termios.TCIFLUSH)  # whatever the adapter said before we opened its channel
             port = cls(fd)
             port.write(commands)
+        except termios.error as exc:  # not an OSError: a path that is no tty (a file, /dev/null)
+            os.close(fd)
+            raise OSError(f"{path} is not a serial port: {exc.args[-1] if exc.args else exc}") from None
         except BaseException:
             os.close(fd)
             raise
@@ -137,7 +140,9 @@ class SlcanPort:
             deadline = deadline or now + SEND_TIMEOUT
             if now >= deadline:
                 raise TimeoutError("the adapter's output buffer stays full")
-            select.select([], [self.fd], [], deadline - now)
+            writable = select.poll()  # poll, not select: select refuses descriptors >= 1024
+            writable.register(self.fd, select.POLLOUT)
+            writable.poll((deadline - now) * 1000)
 
     def close(self) -> None:
         """Close the CAN channel (best effort: the adapter may be gone) and the tty."""
