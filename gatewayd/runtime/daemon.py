@@ -131,7 +131,13 @@ class Daemon:
         event per kind every 10 s, where the default handler writes a traceback to stderr every time."""
         message = str(context.get("message", "unhandled error in the event loop"))
         exc = context.get("exception")
-        self._limited.error("event loop error", key=("loop", message, type(exc).__name__), message=message,
+        # The key is the kind, not the text: asyncio's message embeds object addresses (a callback's repr), which
+        # would make every occurrence a new key and the limit nothing.
+        where = exc.__traceback__ if isinstance(exc, BaseException) else None
+        while where is not None and where.tb_next is not None:
+            where = where.tb_next
+        origin = f"{where.tb_frame.f_code.co_filename}:{where.tb_lineno}" if where is not None else message[:40]
+        self._limited.error("event loop error", key=("loop", type(exc).__name__, origin), message=message,
                             exc_info=exc if isinstance(exc, BaseException) else None)
 
     async def _start_control(self) -> None:
