@@ -12,6 +12,7 @@ constructed), nesting deeper than MAX_DEPTH and aliases that expand beyond MAX_A
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -25,6 +26,8 @@ from gatewayd.errors import Problem
 
 # Deeper than any real map (devices.D.segments.S.fields.F.from is 6); bounds every recursive walk of the tree.
 MAX_DEPTH = 64
+MAX_NUMBER_TEXT = 64  # characters of an int or float scalar: beyond any 64-bit value, written any way
+MAX_FLOW_DEPTH = 2 * MAX_DEPTH  # flow brackets open at once, checked before PyYAML's scanner (quadratic in it)
 # What aliases may add to the tree, counted in nodes: anchors reused for defaults stay far below it, while
 # "billion laughs" (ten aliases of ten aliases of ...) reaches it after a few levels and is refused.
 MAX_ALIAS_NODES = 200_000
@@ -43,6 +46,8 @@ _SCALAR_KINDS = {
     _TIMESTAMP: "a date",
     _STR: "text",
 }
+_NUMBERS = frozenset({f"{_YAML_TAG}int", f"{_YAML_TAG}float"})
+_SCAN = re.compile(r"[\[\]{}'\"#\n\\]")
 _SCALAR_CONSTRUCTORS: dict[str, Callable[[yaml.SafeLoader, yaml.ScalarNode], object]] = {
     tag: yaml.SafeLoader.yaml_constructors[tag] for tag in _SCALAR_KINDS
 }
@@ -114,6 +119,11 @@ _MERGE = ScalarNode(0, 0, None, "<<")  # what _Composer._key returns for a merge
 
 def compose(text: str, file: str) -> tuple[Node | None, list[Problem]]:
     """The document's tree (None when empty or unparsable) and the problems found while reading it."""
+    too_deep = _flow_too_deep(text)
+    if too_deep is not None:
+        line, col = _position(text, too_deep)
+        return None, [Problem(file, line, col, "", f"YAML syntax error: more than {MAX_FLOW_DEPTH} flow "
+                              "collections ([ or {) open here")]
     try:
         composer = _Composer(text, file)
     except yaml.reader.ReaderError as exc:  # a character YAML forbids anywhere, such as a NUL byte
@@ -144,6 +154,47 @@ def _at(event: yaml.Event) -> tuple[int, int]:
     """An event's 1-based line and column."""
     mark = event.start_mark
     return (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
+
+
+def _flow_too_deep(text: str) -> int | None:
+    """The offset where more than MAX_FLOW_DEPTH flow brackets are open at once, else None.
+
+    PyYAML's scanner re-checks every open flow level for each token, so a few thousand `[` cost seconds (a
+    2 MiB file of them, hours) before the composer's own depth bound could say anything. This pass only looks
+    at brackets, quotes, comments and line ends (a regex finds them), so a normal map costs next to nothing;
+    it errs towards counting less (a bracket it cannot place is ignored), never more."""
+    depth = 0
+    quote = ""  # the open quote, if any
+    comment = False
+    for match in _SCAN.finditer(text):
+        char, start = match.group(), match.start()
+        if char == "\n":
+            comment = False
+        elif comment or char == "\\":
+            continue
+        elif quote:
+            if char == quote and not (quote == '"' and _escaped(text, start)):
+                quote = ""
+        elif char in "'\"":
+            if start == 0 or text[start - 1] in " \t[{,:-\n":  # a quote that opens a scalar
+                quote = char
+        elif char == "#":
+            comment = start == 0 or text[start - 1] in " \t\n"
+        elif char in "[{":
+            depth += 1
+            if depth > MAX_FLOW_DEPTH:
+                return start
+        elif char in "]}":
+            depth = max(0, depth - 1)
+    return None
+
+
+def _escaped(text: str, at: int) -> bool:
+    """Whether the character at `at` follows an odd number of backslashes (escaped in a double-quoted scalar)."""
+    count = 0
+    while at - count - 1 >= 0 and text[at - count - 1] == "\\":
+        count += 1
+    return count % 2 == 1
 
 
 class _SyntaxProblem(Exception):
@@ -313,6 +364,12 @@ class _Composer:
         construct = _SCALAR_CONSTRUCTORS.get(tag)
         if construct is None:
             self._bad_tag(_at(event), path, tag, "a single value")
+            return None
+        if tag in _NUMBERS and len(text) > MAX_NUMBER_TEXT:
+            # Before building it: a hex or binary literal has no digit limit in Python, and a 5000-digit one
+            # costs time and makes every message that shows it unreadable.
+            self._problem(_at(event), path, f"a number of {len(text)} characters is no setting of any device",
+                          f"at most {MAX_NUMBER_TEXT}")
             return None
         try:
             return construct(self._loader, yaml.ScalarNode(tag, text, None, None, event.style))

@@ -22,4 +22,4 @@ devices:
 # expect: 5:14: x-timestamp: cannot read 'yesterday' as a date
 # expect: 6:11: x-binary: cannot read this value: failed to decode base64 data: Incorrect padding
 # expect: 7:11: x-offset: cannot read '2024-01-01T10:00:00+99:00' as a date (quote it if it is text: "2024-01-01T10:00:00+99:00")
-# expect: 8:11: x-digits: cannot read '9999999999999999999999999999999999999...' as an integer (quote it if it is text)
+# expect: 8:11: x-digits: a number of 5000 characters is no setting of any device (at most 64)
