@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import termios
 import time
 from collections.abc import Callable
 from typing import NoReturn, Protocol
@@ -39,6 +40,9 @@ from gatewayd.model import Parity, Rs485
 
 # More than a tty's receive buffer holds (N_TTY keeps 4 KiB): one read takes all that is there.
 _READ_SIZE = 8192
+# Bytes that may wait for a stalled line beyond what the kernel holds: far more than any frame a device here
+# takes, so only a line that takes nothing at all reaches it (a memory bound; a timed-out transmit drops its own).
+MAX_BACKLOG = 1 << 20
 
 OnData = Callable[[bytes, float], None]
 """Bytes received and the loop time of the wake-up that read them."""
@@ -161,6 +165,10 @@ class SerialEdge:
         if self._serial is None:
             raise TransportError(f"{self.where}: not open")
         if self._backlog:  # behind bytes still waiting for room
+            if len(self._backlog) + len(data) > MAX_BACKLOG:
+                # The line has not taken a byte for a long while: queueing more only delivers stale frames
+                # later (requests already reported as timed out). The port is no good until reopened.
+                self._fail(f"the line takes nothing: {len(self._backlog)} bytes still waiting to go out")
             self._backlog += data
             return
         try:
@@ -209,15 +217,27 @@ class SerialEdge:
             self._fail(f"cannot switch RTS: {exc.strerror or exc}")
 
     async def _drain(self) -> None:
-        """Wait until the backlog is written; TransportError if the port goes first."""
+        """Wait until the backlog is written; TransportError if the port goes first. Cancelled (the request's
+        timeout), the unsent bytes are dropped from our backlog and the kernel's output buffer: a frame whose
+        request already failed must not reach the line later."""
         assert self._loop is not None
         waiter: asyncio.Future[None] = self._loop.create_future()
         self._drained.append(waiter)
         try:
             await waiter
+        except asyncio.CancelledError:
+            self._discard_output()
+            raise
         finally:
             with contextlib.suppress(ValueError):
                 self._drained.remove(waiter)
+
+    def _discard_output(self) -> None:
+        del self._backlog[:]
+        if self._loop is not None and self._fd >= 0:
+            self._loop.remove_writer(self._fd)
+        with contextlib.suppress(OSError, termios.error):
+            termios.tcflush(self._fd, termios.TCOFLUSH)
 
     def _writable(self) -> None:
         try:
