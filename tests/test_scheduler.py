@@ -27,7 +27,8 @@ async def test_entries_due_together_take_one_wakeup_and_slack_rides_along() -> N
     await asyncio.wait_for(done.wait(), 5)
     assert sorted(served[:4]) == ["a", "b", "c", "slack"]
     assert served[-1] == "late"
-    assert scheduler.wakeups == 2  # one for the four, one for the last
+    # One fire for the four, one for the last (a single one only if the loop woke 50 ms late for the first).
+    assert 1 <= scheduler.wakeups <= 2
     assert scheduler.time() - t0 <= 0.15 + 0.5  # the last by its deadline (generous for a loaded machine)
 
 
