@@ -271,10 +271,6 @@ class DeviceTask:
     async def _commands(self, *, online: bool) -> None:
         await self._outputs.look(online=online)
 
-    async def _write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
-                     safe: bool = False) -> Result:
-        return await self._outputs.write(slot, values, atomic=atomic, command=command, safe=safe)
-
     # -- stop ---------------------------------------------------------------------------------------------
 
     async def stop(self) -> None:
@@ -290,7 +286,7 @@ class DeviceTask:
                     await self.link.ensure(force=True)
                     for slot in pending:
                         assert slot.tracker is not None
-                        if await self._write(slot, slot.tracker.safe_values()) is Result.DEVICE_ERROR:
+                        if await self._outputs.write(slot, slot.tracker.safe_values()) is Result.DEVICE_ERROR:
                             raise DeviceError("the device refused the safe values")
                 self._log.info("safe values written", segments=[s.segment.name for s in pending])
             except (GatewayError, TimeoutError) as exc:
@@ -299,23 +295,20 @@ class DeviceTask:
         await self._segments.close_all(mark_lost=True)
 
     async def failsafe(self) -> None:
-        """After a crash of this task: safe values to the device at once, bounded by the timeout; never raises
-        (the supervisor restarts the task after its backoff, and the restore then starts from safe values)."""
+        """After a crash of this task: safe values to the device at once, each write bounded by the timeout;
+        never raises (the supervisor restarts the task after its backoff, and the restore then starts from safe
+        values)."""
         self._restore = True
-        pending = [s for s in self._slots if s.tracker is not None and s.tracker.safe_values()]
+        self._outputs.drop_commands()
         try:
-            async with asyncio.timeout(self._timeout * (2 + len(pending))):
-                for slot in pending:
-                    assert slot.tracker is not None
-                    slot.tracker.segment_lost()  # nothing commanded before the crash may come back by itself
-                    await self._write(slot, slot.tracker.safe_values(), command=False, safe=True)
-            await self._outputs.show_held_all()
+            if not await self._outputs.stop_all("device task crashed", self._timeout * 2):
+                self._log.error("SAFE VALUES NOT WRITTEN after a crash")
         except Exception as exc:  # a crashed task's last act must not crash the supervisor too
             self._log.error("SAFE VALUES NOT WRITTEN after a crash", error=repr(exc))
 
     async def release(self, names: set[str]) -> None:
-        """Safe values for these command segments, which a reload drops (raises what the bus raises)."""
-        await self._outputs.release(names, "dropped by a reload")
+        """Safe values for these command segments, which a reload drops."""
+        await self._outputs.stop_all("dropped by a reload", self._timeout * 2, names)
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (used when a reload replaces us)."""

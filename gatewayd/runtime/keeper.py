@@ -259,7 +259,7 @@ class Grid:
         due = math.floor(start / period) * period if self._align else start
         first = True
         while not self._stop.is_set():
-            await cycle(due + period if not first else start + period)
+            await cycle(due + period)
             due += period
             now = scheduler.time()
             if due <= now:

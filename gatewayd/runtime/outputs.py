@@ -14,6 +14,7 @@ and say in the sidecar whether the device holds the safe values. Two wires exist
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any, Protocol
@@ -193,12 +194,39 @@ class Outputs:
         for slot in self._slots:
             await self._show_held(slot)
 
-    async def release(self, names: set[str], reason: str) -> None:
-        """Safe values (and the halt) for these command segments, e.g. the ones a reload drops from the map:
-        no task will look at them again, so no deadman would ever stop what they commanded."""
+    def drop_commands(self) -> None:
+        """Nothing commanded before now may come back by itself (a crashed task): no replay, a new baseline."""
         for slot in self._slots:
-            if slot.tracker is not None and slot.segment.name in names:
-                await self._run(self.safe_stop(slot, reason))
+            if slot.tracker is not None:
+                slot.tracker.segment_lost()
+
+    async def stop_all(self, reason: str, step_timeout: float, names: set[str] | None = None) -> bool:
+        """Safe values of every command segment (or of those `names`: segments a reload drops, which no task
+        will look at again), then the protocol's halt; each step bounded by `step_timeout` and tried on its
+        own, so one that fails skips neither the others nor the halt. True if every step was confirmed
+        (stop, a crash's failsafe, a reload)."""
+        confirmed = True
+        for slot in self._slots:
+            if slot.tracker is None or not (safe := slot.tracker.safe_values()):
+                continue
+            if names is not None and slot.segment.name not in names:
+                continue
+            try:
+                async with asyncio.timeout(step_timeout):
+                    result = await self.write(slot, safe, command=False, safe=True)
+                confirmed = confirmed and result in (Result.APPLIED, Result.CLAMPED)
+            except Exception as exc:  # the next steps must run whatever this one did
+                confirmed = False
+                self._log.error("safe values not written", segment=slot.segment.name, error=repr(exc))
+        if self._halt is not None:
+            try:
+                async with asyncio.timeout(step_timeout):
+                    await self._halt(reason)
+            except Exception as exc:  # reported; the caller goes on (closes the driver, restarts the task)
+                confirmed = False
+                self._log.error("halt not confirmed", error=repr(exc))
+        await self.show_held_all()
+        return confirmed
 
     async def _command(self, slot: Slot, values: Mapping[str, Value]) -> None:
         slot.result = await self.write(slot, values, atomic=True)

@@ -33,7 +33,7 @@ import structlog
 
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
-from gatewayd.model import Bus, Device, Direction, Quality, Result, ShmSettings, Value
+from gatewayd.model import Bus, Device, Direction, Quality, ShmSettings, Value
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
@@ -348,10 +348,6 @@ class SampleDeviceTask:
         if self._driver is not None:
             await self._driver.halt(reason)
 
-    async def _write(self, slot: Slot, values: Mapping[str, Value], *, command: bool = True,
-                     safe: bool = False) -> Result:
-        return await self._outputs.write(slot, values, command=command, safe=safe)
-
     # -- stop ---------------------------------------------------------------------------------------------
 
     async def stop(self) -> None:
@@ -360,7 +356,7 @@ class SampleDeviceTask:
         Called after run() returned at a cycle boundary. A failure is logged at ERROR: the device then keeps
         its last command (a CANopen drive still stops by itself when gatewayd's heartbeat ends)."""
         if self._started and self._driver is not None:
-            if await self._safe_stop_all("gatewayd stopping"):
+            if await self._outputs.stop_all("gatewayd stopping", self._timeout * 2):
                 self._log.info("device halted")
             else:
                 self._log.error("SAFE STOP NOT CONFIRMED at stop: the device keeps its last command")
@@ -369,40 +365,15 @@ class SampleDeviceTask:
             task.cancel()
         await self._segments.close_all(mark_lost=True)
 
-    async def _safe_stop_all(self, reason: str) -> bool:
-        """Safe values of every command segment, then the halt, each step bounded and tried on its own (one
-        that fails does not skip the others, nor the halt); True if every step was confirmed."""
-        assert self._driver is not None
-        confirmed = True
-        for slot in self._slots:
-            if slot.tracker is None or not slot.tracker.safe_values():
-                continue
-            try:
-                async with asyncio.timeout(self._timeout * 2):
-                    result = await self._write(slot, slot.tracker.safe_values(), command=False, safe=True)
-                confirmed = confirmed and result in (Result.APPLIED, Result.CLAMPED)
-            except Exception as exc:  # the next steps must run whatever this one did
-                confirmed = False
-                self._log.error("safe values not written", segment=slot.segment.name, error=repr(exc))
-        try:
-            async with asyncio.timeout(self._timeout * 2):
-                await self._driver.halt(reason)
-        except Exception as exc:
-            confirmed = False
-            self._log.error("halt not confirmed", error=repr(exc))
-        return confirmed
-
     async def failsafe(self) -> None:
         """After a crash of this task: safe values and the protocol's halt now, each step on its own; never
         raises. The driver is restarted (and the outputs restored from safe values) when the supervisor runs us
         again."""
-        for slot in self._slots:
-            if slot.tracker is not None:
-                slot.tracker.segment_lost()  # nothing commanded before the crash may come back by itself
+        self._outputs.drop_commands()
         try:
-            if self._driver is not None and self._started and not await self._safe_stop_all("device task crashed"):
+            if (self._driver is not None and self._started
+                    and not await self._outputs.stop_all("device task crashed", self._timeout * 2)):
                 self._log.error("SAFE STOP NOT CONFIRMED after a crash")
-            await self._outputs.show_held_all()
         except Exception as exc:  # a crashed task's last act must not crash the supervisor too
             self._log.error("SAFE STOP NOT CONFIRMED after a crash", error=repr(exc))
         try:
@@ -412,8 +383,8 @@ class SampleDeviceTask:
         self._restore = True
 
     async def release(self, names: set[str]) -> None:
-        """Safe values for these command segments, which a reload drops (raises what the bus raises)."""
-        await self._outputs.release(names, "dropped by a reload")
+        """Safe values for these command segments, which a reload drops."""
+        await self._outputs.stop_all("dropped by a reload", self._timeout * 2, names)
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (a reload replaces us)."""
