@@ -294,11 +294,6 @@ async def stop(proc: asyncio.subprocess.Process) -> None:
             await proc.wait()
 
 
-@pytest.fixture
-async def plc() -> Any:
-    async with SimServer() as server:
-        yield server
-
 
 @pytest.fixture
 async def system(tmp_path: Path, plc: SimServer, built: dict[str, Any], ros: dict[str, str]) -> Any:

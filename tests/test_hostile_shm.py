@@ -6,14 +6,13 @@ from __future__ import annotations
 import os
 import shutil
 import stat
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 
-from gatewayd.model import Encoding, Register, Table
+from gatewayd.model import Table
 from tests.rig import Rig, until
-from tests.test_results import cmd
+from tests.test_results import SETPOINT, cmd
 from tools.sim.server import SimServer
 
 MAP = """
@@ -43,14 +42,8 @@ devices:
         fields:
           energy: {{type: UDINT, from: {{input: 0, encoding: uint32}}}}
 """
-SETPOINT = Register(Table.HOLDING, 40, Encoding.FLOAT32)
 SHM = Path("/dev/shm")
 
-
-@pytest.fixture
-async def plc() -> AsyncIterator[SimServer]:
-    async with SimServer() as server:
-        yield server
 
 
 def squat(path: Path) -> None:

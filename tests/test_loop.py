@@ -13,7 +13,6 @@ import pytest
 from gatewayd.ctl.dump import print_status
 from gatewayd.model import Table
 from tests.rig import REPO, Rig, until
-from tools.sim.server import SimServer
 
 HAVE_UVLOOP = importlib.util.find_spec("uvloop") is not None
 
@@ -46,11 +45,6 @@ def _broken_uvloop(tmp_path: Path) -> Path:
 def _event(rig: Rig, name: str) -> dict[str, object]:
     return next(e for e in rig.events() if e.get("event") == name)
 
-
-@pytest.fixture
-async def plc():
-    async with SimServer() as server:
-        yield server
 
 
 @pytest.mark.timeout(60)

@@ -11,23 +11,9 @@ from pathlib import Path
 import pytest
 
 from tests.rig import Rig, until
+from tests.test_control import MAP
 from tools.sim.server import SimServer
 
-MAP = """
-gateway:
-  shm: {{mode: "0660", group: null}}
-buses:
-  plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms}}
-devices:
-  d:
-    bus: plc
-    poll: 50ms
-    segments:
-      n_{sfx}:
-        direction: to_ros
-        fields:
-          v: {{type: UINT, from: {{holding: 0}}}}
-"""
 # An impossible date: PyYAML's timestamp constructor raises ValueError from inside the parser.
 BAD_PREFIX = "x-note: 2024-02-30\n"
 

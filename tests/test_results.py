@@ -11,7 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -48,11 +48,6 @@ devices:
 SETPOINT = Register(Table.HOLDING, 40, Encoding.FLOAT32)
 TARGET = Register(Table.HOLDING, 60, Encoding.FLOAT32)
 
-
-@pytest.fixture
-async def plc() -> AsyncIterator[SimServer]:
-    async with SimServer() as server:
-        yield server
 
 
 def modbus_rig(tmp_path: Path, plc: SimServer, deadman: str = "30s") -> Rig:

@@ -7,7 +7,7 @@ driver (our own driver interface, not the protocol library) so that a read raise
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
@@ -73,11 +73,6 @@ class Buggy:
     async def close(self) -> None:
         await self.inner.close()
 
-
-@pytest.fixture
-async def plc() -> AsyncIterator[SimServer]:
-    async with SimServer() as server:
-        yield server
 
 
 @pytest.mark.timeout(30)
