@@ -213,3 +213,12 @@ def test_an_unexpected_exception_becomes_one_problem_and_is_logged(
     ]
     assert caplog.records[0].exc_info is not None
     assert caplog.records[0].exc_info[0] is RecursionError
+
+
+def test_brackets_inside_plain_scalars_are_no_flow_nesting() -> None:
+    """130 values like `a[b` are text, not open flow collections: the depth bound counts only what PyYAML's
+    scanner opens (a text pre-scan before it refused such a map at line 129)."""
+    from gatewayd.config.yamlmarks import compose
+
+    root, problems = compose("".join(f"k{i}: a[b\n" for i in range(130)), "t.yaml")
+    assert problems == [] and root is not None

@@ -12,22 +12,23 @@ constructed), nesting deeper than MAX_DEPTH and aliases that expand beyond MAX_A
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import yaml
 import yaml.composer
 import yaml.constructor
 import yaml.nodes
 import yaml.reader
+import yaml.scanner
 
 from gatewayd.errors import Problem
 
 # Deeper than any real map (devices.D.segments.S.fields.F.from is 6); bounds every recursive walk of the tree.
 MAX_DEPTH = 64
 MAX_NUMBER_TEXT = 64  # characters of an int or float scalar: beyond any 64-bit value, written any way
-MAX_FLOW_DEPTH = 2 * MAX_DEPTH  # flow brackets open at once, checked before PyYAML's scanner (quadratic in it)
+MAX_FLOW_DEPTH = 2 * MAX_DEPTH  # flow collections open at once, bounded in PyYAML's scanner (quadratic in it)
 # What aliases may add to the tree, counted in nodes: anchors reused for defaults stay far below it, while
 # "billion laughs" (ten aliases of ten aliases of ...) reaches it after a few levels and is refused.
 MAX_ALIAS_NODES = 200_000
@@ -47,7 +48,6 @@ _SCALAR_KINDS = {
     _STR: "text",
 }
 _NUMBERS = frozenset({f"{_YAML_TAG}int", f"{_YAML_TAG}float"})
-_SCAN = re.compile(r"[\[\]{}'\"#\n\\]")
 _SCALAR_CONSTRUCTORS: dict[str, Callable[[yaml.SafeLoader, yaml.ScalarNode], object]] = {
     tag: yaml.SafeLoader.yaml_constructors[tag] for tag in _SCALAR_KINDS
 }
@@ -119,11 +119,6 @@ _MERGE = ScalarNode(0, 0, None, "<<")  # what _Composer._key returns for a merge
 
 def compose(text: str, file: str) -> tuple[Node | None, list[Problem]]:
     """The document's tree (None when empty or unparsable) and the problems found while reading it."""
-    too_deep = _flow_too_deep(text)
-    if too_deep is not None:
-        line, col = _position(text, too_deep)
-        return None, [Problem(file, line, col, "", f"YAML syntax error: more than {MAX_FLOW_DEPTH} flow "
-                              "collections ([ or {) open here")]
     try:
         composer = _Composer(text, file)
     except yaml.reader.ReaderError as exc:  # a character YAML forbids anywhere, such as a NUL byte
@@ -156,45 +151,16 @@ def _at(event: yaml.Event) -> tuple[int, int]:
     return (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
 
 
-def _flow_too_deep(text: str) -> int | None:
-    """The offset where more than MAX_FLOW_DEPTH flow brackets are open at once, else None.
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader whose scanner refuses a flow collection ([ or {) opened beyond MAX_FLOW_DEPTH: the scanner
+    re-checks every open flow level for each token, so a few thousand `[` would cost seconds (a 2 MiB file of
+    them, hours) before the composer's own depth bound could say anything."""
 
-    PyYAML's scanner re-checks every open flow level for each token, so a few thousand `[` cost seconds (a
-    2 MiB file of them, hours) before the composer's own depth bound could say anything. This pass only looks
-    at brackets, quotes, comments and line ends (a regex finds them), so a normal map costs next to nothing;
-    it errs towards counting less (a bracket it cannot place is ignored), never more."""
-    depth = 0
-    quote = ""  # the open quote, if any
-    comment = False
-    for match in _SCAN.finditer(text):
-        char, start = match.group(), match.start()
-        if char == "\n":
-            comment = False
-        elif comment or char == "\\":
-            continue
-        elif quote:
-            if char == quote and not (quote == '"' and _escaped(text, start)):
-                quote = ""
-        elif char in "'\"":
-            if start == 0 or text[start - 1] in " \t[{,:-\n":  # a quote that opens a scalar
-                quote = char
-        elif char == "#":
-            comment = start == 0 or text[start - 1] in " \t\n"
-        elif char in "[{":
-            depth += 1
-            if depth > MAX_FLOW_DEPTH:
-                return start
-        elif char in "]}":
-            depth = max(0, depth - 1)
-    return None
-
-
-def _escaped(text: str, at: int) -> bool:
-    """Whether the character at `at` follows an odd number of backslashes (escaped in a double-quoted scalar)."""
-    count = 0
-    while at - count - 1 >= 0 and text[at - count - 1] == "\\":
-        count += 1
-    return count % 2 == 1
+    def fetch_flow_collection_start(self, TokenClass: Any) -> None:
+        if self.flow_level >= MAX_FLOW_DEPTH:
+            raise yaml.scanner.ScannerError(None, None, f"more than {MAX_FLOW_DEPTH} flow collections ([ or {{) "
+                                            "open here", self.get_mark())
+        super().fetch_flow_collection_start(TokenClass)
 
 
 class _SyntaxProblem(Exception):
@@ -225,7 +191,7 @@ class _Composer:
     """
 
     def __init__(self, text: str, file: str) -> None:
-        loader = yaml.SafeLoader(text)  # ReaderError here for a character YAML forbids
+        loader = _BoundedLoader(text)  # ReaderError here for a character YAML forbids
         self._loader = loader
         # PyYAML's stubs leave the parser untyped; these are its event interface, typed.
         self._get: Callable[[], yaml.Event] = loader.get_event
