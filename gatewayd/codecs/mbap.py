@@ -88,7 +88,7 @@ class Splitter:
         buf = self._buffer
         if not buf and len(data) >= HEADER:  # the usual case: exactly one whole reply in one segment
             tid, protocol, length, unit = _HEAD.unpack_from(data)
-            if protocol == 0 and length >= _MIN_LENGTH and length + 6 == len(data):
+            if protocol == 0 and _MIN_LENGTH <= length <= _MAX_LENGTH and length + 6 == len(data):
                 return [(tid, unit, data[HEADER:])]
         buf += data
         frames: list[tuple[int, int, bytes]] = []

@@ -38,15 +38,14 @@ from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.codecs.modbus_pdu import (
     BadReply,
     check_write,
-    describe_exception,
-    exception_code,
     read_pdu,
     read_values,
     write_pdu,
 )
+from gatewayd.drivers.pdu_runner import check_refusal, describe, misfit
 from gatewayd.drivers.stats import BusStats
 from gatewayd.drivers.transport import DatagramEdge, StreamEdge, open_datagram, open_stream
-from gatewayd.errors import DeviceError, DeviceTimeout, FrameError, TransportError
+from gatewayd.errors import DeviceTimeout, FrameError, TransportError
 from gatewayd.model import ModbusTcpBus, ModbusUdpBus, Table
 
 __all__ = ["MbapDriver", "MbapStats"]
@@ -131,12 +130,6 @@ class _Wire:
     words: struct.Struct | None
 
 
-def _what(request: Request) -> str:
-    if isinstance(request, ReadRequest):
-        return f"read of {request.count} {request.table.value} at {request.address}"
-    return f"write of {len(request.values)} {request.table.value} at {request.address}"
-
-
 class MbapDriver:
     """The master of one Modbus TCP server (`ModbusTcpBus`) or Modbus UDP server (`ModbusUdpBus`)."""
 
@@ -179,10 +172,7 @@ class MbapDriver:
 
     async def close(self) -> None:
         """Close the connection; a request in flight fails at once with TransportError."""
-        edge, self._edge = self._edge, None
-        if edge is not None:
-            edge.close()
-        self._fail(TransportError(f"{self._where}: connection closed"))
+        self._drop("connection closed")
 
     async def __aenter__(self) -> MbapDriver:
         await self.connect()
@@ -239,11 +229,7 @@ class MbapDriver:
         return wire
 
     def _refused(self, unit: int, function: int, request: Request, reply: bytes) -> None:
-        code = exception_code(reply, function)
-        if code is not None:
-            self.stats.count(self.stats.exceptions, unit)
-            raise DeviceError(f"{self._where}: unit {unit} refused {_what(request)}: exception "
-                              f"{describe_exception(code)}", code=code)
+        check_refusal(self._where, self.stats, unit, describe(request), function, reply)
 
     async def _transact(self, unit: int, wire: _Wire, request: Request, limit: float) -> bytes:
         if self._busy:
@@ -330,7 +316,7 @@ class MbapDriver:
         _, unit, request, limit, reply = awaited
         self.stats.count(self.stats.timeouts, unit)
         reply.set_exception(DeviceTimeout(
-            f"{self._where}: unit {unit} did not answer {_what(request)} within {limit * 1000:.0f} ms"))
+            f"{self._where}: unit {unit} did not answer {describe(request)} within {limit * 1000:.0f} ms"))
 
     # -- the edge's receiver --------------------------------------------------------------------------------
 
@@ -353,6 +339,10 @@ class MbapDriver:
         for tid, unit, pdu in frames:
             self._reply(tid, unit, pdu)
 
+    def stray(self) -> None:
+        """A UDP datagram from another address than the server's was dropped."""
+        self.stats.strays += 1
+
     def lost(self, reason: str) -> None:
         """The edge failed on its own (the peer closed or reset it, the port is unreachable)."""
         self._edge = None
@@ -368,7 +358,7 @@ class MbapDriver:
         if unit != awaited[1]:
             self.stats.frame_errors += 1
             awaited[4].set_exception(FrameError(
-                f"{self._where}: unit {awaited[1]} was answered by unit {unit} ({_what(awaited[2])})"))
+                f"{self._where}: unit {awaited[1]} was answered by unit {unit} ({describe(awaited[2])})"))
             return
         awaited[4].set_result(pdu)
 
@@ -384,6 +374,4 @@ class MbapDriver:
             awaited[4].set_exception(exc)
 
     def _bad(self, unit: int, request: Request, exc: BadReply) -> FrameError:
-        self.stats.frame_errors += 1
-        return FrameError(f"{self._where}: unit {unit} answered {_what(request)} with a reply that does not "
-                          f"fit: {exc}")
+        return misfit(self._where, self.stats, unit, describe(request), exc)

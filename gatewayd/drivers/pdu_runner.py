@@ -28,6 +28,27 @@ from gatewayd.model import Table
 Transact = Callable[[int, bytes, str, float | None], Awaitable[bytes | None]]
 
 
+def describe(request: ReadRequest | WriteRequest) -> str:
+    """A request as messages name it: `read of 10 holding at 40`, `write of 2 coil at 5`."""
+    if isinstance(request, ReadRequest):
+        return f"read of {request.count} {request.table.value} at {request.address}"
+    return f"write of {len(request.values)} {request.table.value} at {request.address}"
+
+
+def check_refusal(where: str, stats: BusStats, unit: int, what: str, function: int, reply: bytes) -> None:
+    """DeviceError(code), counted for the unit, when `reply` is an exception reply to `function`."""
+    code = exception_code(reply, function)
+    if code is not None:
+        stats.count(stats.exceptions, unit)
+        raise DeviceError(f"{where}: unit {unit} refused {what}: exception {describe_exception(code)}", code=code)
+
+
+def misfit(where: str, stats: BusStats, unit: int, what: str, exc: BadReply) -> FrameError:
+    """The FrameError, counted, for a reply that does not answer its request (the link stays up)."""
+    stats.frame_errors += 1
+    return FrameError(f"{where}: unit {unit} answered {what} with a reply that does not fit: {exc}")
+
+
 class PduRunner:
     """Runs requests one transaction each, in order; stops at the first failure.
 
@@ -47,7 +68,7 @@ class PduRunner:
             raise ValueError("unit 0 is the broadcast address: nothing answers a read")
         image: dict[tuple[Table, int], int] = {}
         for request in plan:
-            what = f"read of {request.count} {request.table.value} at {request.address}"
+            what = describe(request)
             reply = await self._call(unit, read_pdu(request), what, timeout)
             if reply is None:
                 raise FrameError(f"{self._where}: unit {unit} sent no reply to {what}")
@@ -62,7 +83,7 @@ class PduRunner:
     async def write(self, unit: int, batch: Sequence[WriteRequest], timeout: float | None) -> None:
         """Every write request in order (earlier ones stay written when a later one fails)."""
         for request in batch:
-            what = f"write of {len(request.values)} {request.table.value} at {request.address}"
+            what = describe(request)
             pdu = write_pdu(request)
             reply = await self._call(unit, pdu, what, timeout)
             if reply is None:
@@ -74,15 +95,9 @@ class PduRunner:
 
     async def _call(self, unit: int, pdu: bytes, what: str, timeout: float | None) -> bytes | None:
         reply = await self._transact(unit, pdu, what, timeout)
-        if reply is None:
-            return None
-        code = exception_code(reply, pdu[0])
-        if code is not None:
-            self._stats.count(self._stats.exceptions, unit)
-            raise DeviceError(f"{self._where}: unit {unit} refused {what}: exception {describe_exception(code)}",
-                              code=code)
+        if reply is not None:
+            check_refusal(self._where, self._stats, unit, what, pdu[0], reply)
         return reply
 
     def _bad(self, unit: int, what: str, exc: BadReply) -> FrameError:
-        self._stats.frame_errors += 1
-        return FrameError(f"{self._where}: unit {unit} answered {what} with a reply that does not fit: {exc}")
+        return misfit(self._where, self._stats, unit, what, exc)

@@ -28,11 +28,12 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
+from collections.abc import Awaitable
 from typing import Protocol, cast
 
 from gatewayd.errors import TransportError
 
-__all__ = ["HIGH_WATER", "DatagramEdge", "Receiver", "StreamEdge", "open_datagram", "open_stream"]
+__all__ = ["HIGH_WATER", "DatagramEdge", "DatagramReceiver", "Receiver", "StreamEdge", "open_datagram", "open_stream"]
 
 HIGH_WATER = 64 * 1024  # bytes queued in user space before `paused` (a Modbus request is at most 260)
 
@@ -46,6 +47,14 @@ class Receiver(Protocol):
 
     def lost(self, reason: str) -> None:
         """The edge failed on its own (not after `close()`); it is down for good."""
+        ...
+
+
+class DatagramReceiver(Receiver, Protocol):
+    """A receiver of datagrams, which also hears of the ones from another address than the peer's (dropped)."""
+
+    def stray(self) -> None:
+        """A datagram from another address arrived and was dropped (counted by the framer's stats)."""
         ...
 
 
@@ -153,10 +162,10 @@ class StreamEdge(_Edge, asyncio.Protocol):
 class DatagramEdge(_Edge, asyncio.DatagramProtocol):
     """A UDP socket connected to the peer: datagrams from any other address are dropped and counted."""
 
-    def __init__(self, receiver: Receiver, where: str) -> None:
+    def __init__(self, receiver: DatagramReceiver, where: str) -> None:
         super().__init__(receiver, where)
+        self._strays = receiver.stray
         self._peer: tuple[object, ...] = ()
-        self.strays = 0  # datagrams from another address than the peer's
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self._transport = transport
@@ -165,7 +174,7 @@ class DatagramEdge(_Edge, asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         if addr[:2] != self._peer:  # the kernel filters for a connected socket: a second line of defence
-            self.strays += 1
+            self._strays()
             return
         self._receiver.received(data)
 
@@ -184,31 +193,30 @@ class DatagramEdge(_Edge, asyncio.DatagramProtocol):
 async def open_stream(host: str, port: int, timeout: float, receiver: Receiver, where: str) -> StreamEdge:
     """A TCP connection to `host:port`, up within `timeout`; TransportError when refused, unreachable or late."""
     edge = StreamEdge(receiver, where)
-    loop = asyncio.get_running_loop()
-    try:
-        async with asyncio.timeout(timeout):
-            await loop.create_connection(lambda: edge, host, port)
-    except TimeoutError:
-        edge.close()
-        raise TransportError(f"{where}: no connection within {timeout * 1000:.0f} ms") from None
-    except OSError as exc:
-        raise TransportError(f"{where}: cannot connect: {_reason(exc)}") from None
+    await _open(edge, asyncio.get_running_loop().create_connection(lambda: edge, host, port), timeout,
+                "no connection", "cannot connect")
     return edge
 
 
-async def open_datagram(host: str, port: int, timeout: float, receiver: Receiver, where: str) -> DatagramEdge:
+async def open_datagram(host: str, port: int, timeout: float, receiver: DatagramReceiver,
+                        where: str) -> DatagramEdge:
     """A UDP socket connected to `host:port` (the name resolved within `timeout`); TransportError otherwise."""
     edge = DatagramEdge(receiver, where)
-    loop = asyncio.get_running_loop()
+    await _open(edge, asyncio.get_running_loop().create_datagram_endpoint(lambda: edge, remote_addr=(host, port)),
+                timeout, "no socket", "cannot open the socket")
+    return edge
+
+
+async def _open(edge: _Edge, opening: Awaitable[object], timeout: float, late: str, failed: str) -> None:
+    where = edge._where
     try:
         async with asyncio.timeout(timeout):
-            await loop.create_datagram_endpoint(lambda: edge, remote_addr=(host, port))
+            await opening
     except TimeoutError:
         edge.close()
-        raise TransportError(f"{where}: no socket within {timeout * 1000:.0f} ms") from None
+        raise TransportError(f"{where}: {late} within {timeout * 1000:.0f} ms") from None
     except OSError as exc:
-        raise TransportError(f"{where}: cannot open the socket: {_reason(exc)}") from None
-    return edge
+        raise TransportError(f"{where}: {failed}: {_reason(exc)}") from None
 
 
 def _reason(exc: OSError) -> str:
