@@ -133,7 +133,3 @@ class Splitter:
             if msg is not None:
                 out.append(msg)
         return out
-
-    def reset(self) -> None:
-        """Forget a partial line (the port was reopened)."""
-        self._rest = b""

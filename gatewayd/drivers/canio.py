@@ -381,27 +381,15 @@ class CanLink:
         bus, port = self._bus, self._port
         if (bus is None and port is None) or self._failure is not None:
             raise self._failure or TransportError(f"CAN interface {self.name} is not open")
-        if port is not None:
-            line = slcan.encode(arbitration_id, data, arbitration_id > 0x7FF if extended is None else extended,
-                                remote)
-            with self.send_lock:
-                try:
-                    port.write(line)
-                except OSError as exc:
-                    self.send_errors += 1
-                    raise TransportError(f"CAN interface {self.name}: sending failed: {exc}") from exc
-                self.frames_out += 1
-            return
-        assert bus is not None
-        msg = can.Message(
-            arbitration_id=arbitration_id,
-            data=data,
-            is_extended_id=arbitration_id > 0x7FF if extended is None else extended,
-            is_remote_frame=remote,
-        )
+        extended = arbitration_id > 0x7FF if extended is None else extended
         with self.send_lock:
             try:
-                bus.send(msg, timeout=0.05)
+                if port is not None:
+                    port.write(slcan.encode(arbitration_id, data, extended, remote))
+                else:
+                    assert bus is not None
+                    bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended,
+                                         is_remote_frame=remote), timeout=SEND_TIMEOUT)
             except (can.CanError, OSError) as exc:
                 self.send_errors += 1
                 raise TransportError(f"CAN interface {self.name}: sending failed: {exc}") from exc

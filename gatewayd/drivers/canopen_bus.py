@@ -24,10 +24,10 @@ import can
 import canopen
 import structlog
 
-from gatewayd.drivers.canio import BatchSink, CanLink
+from gatewayd.drivers.canio import CanLink
 from gatewayd.errors import TransportError
 from gatewayd.model import CanopenBus, Device
-from gatewayd.types import SampleDriver, Sink
+from gatewayd.types import SampleDriver
 
 log = structlog.get_logger()
 
@@ -195,20 +195,7 @@ class CanopenNetwork:
         """The driver of a CiA 402 device (diff_drive or cia402_drive) on this bus; no IO yet."""
         from gatewayd.drivers.cia402 import DriveGroup
 
-        class Coalescing(DriveGroup):
-            """The CiA 402 driver publishing through a BatchSink: the TPDOs of one wake-up of the link
-            publish each segment once (gatewayd/drivers/canio.py)."""
-
-            _batch: BatchSink | None = None
-
-            async def start(self, sink: Sink) -> None:
-                self._batch = BatchSink(sink, self.net.link)
-                await super().start(self._batch)
-
-            def status(self) -> dict[str, Any]:
-                return {**super().status(), "coalesced": self._batch.coalesced if self._batch else 0}
-
-        return Coalescing(device, self)
+        return DriveGroup(device, self)
 
     def _detach_network(self) -> None:
         if self._feed is not None:

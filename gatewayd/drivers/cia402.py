@@ -30,6 +30,7 @@ import canopen
 import structlog
 
 from gatewayd.codecs import cia402 as sw
+from gatewayd.drivers.canio import BatchSink
 from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.drivers.cia402_node import Drive
 from gatewayd.drivers.cia402_settings import DriveSettings
@@ -55,6 +56,7 @@ class DriveGroup:
         self.incomplete_cycles = 0
         self.sdo_errors = 0
         self._sink: Sink | None = None
+        self._batch: BatchSink | None = None
         self._pending: dict[str, Value] = {}
         self._seen: set[tuple[str, int]] = set()
         self._tasks: set[asyncio.Task[None]] = set()
@@ -69,7 +71,9 @@ class DriveGroup:
 
     async def start(self, sink: Sink) -> None:
         """Open the bus if needed, boot and configure every drive (one after the other), then publish."""
-        self._sink = sink
+        # Through a BatchSink: the TPDOs one wake-up of the link delivers publish each segment once.
+        self._batch = BatchSink(sink, self.net.link)
+        self._sink = self._batch
         self._closed = False
         await self.net.open()
         if not self._listening:
@@ -223,7 +227,8 @@ class DriveGroup:
         summary = {role: f"{d.state.value}, node {d.id}, goal {d.goal.value}, boots {d.boots}, emcy {d.emcys}, "
                          f"bad frames {d.bad_frames}{'' if d.alive else ', silent'}" for role, d in self.drives.items()}
         return {**summary, "drives": {role: d.status() for role, d in self.drives.items()},
-                "incomplete_sync_cycles": self.incomplete_cycles, "sdo_errors": self.sdo_errors}
+                "incomplete_sync_cycles": self.incomplete_cycles, "sdo_errors": self.sdo_errors,
+                "coalesced": self._batch.coalesced if self._batch else 0}
 
     # -- from the drives and the bus (on the loop) ----------------------------------------------------------
 
