@@ -176,7 +176,7 @@ def protected_regular_fix(ros: str) -> str:
             "segments without O_CREAT")
 
 
-def _refused(path: Path, st: os.stat_result, who: str, checks: _Checks, fix: str) -> Finding:
+def _refused(path: Path, who: str, checks: _Checks, fix: str) -> Finding:
     assert checks.ros is not None  # _sticky_refuses said so
     ros = checks.ros
     text = (f"{who}: robin_bridge running as {ros.name} gets EACCES from shm_open(O_CREAT | O_RDWR) on it, "
@@ -252,7 +252,7 @@ def segment_findings(config: Config, ros: str | None = None, sysctl: Path = SYSC
                 fix = (protected_regular_fix(checks.ros.name) if first_refused is None
                        else f"as for {first_refused} above")
                 first_refused = first_refused or path
-                found.append(_refused(path, st, who, checks, fix))
+                found.append(_refused(path, who, checks, fix))
             out.extend(found or [Finding("ok", who)])
     out.extend(_membership(shm.group, want_gid))
     return out

@@ -184,12 +184,10 @@ class Daemon:
 
     async def _reload_map(self) -> str | None:
         """The reload itself; a STATUS= line when the map was refused, None when it was swapped in."""
-        try:
-            config, problems = await asyncio.to_thread(validate, self.path)
-            errors = [str(p) for p in problems if not p.warning]
-        # validate() reports problems rather than raising; a parser that raises anyway (a bug) is a refusal too.
-        except Exception as exc:
-            config, errors = None, [f"{self.path}: the map could not be parsed: {type(exc).__name__}: {exc}"]
+        # validate() never raises (an unexpected error inside it is one located problem); _reload's handler
+        # covers the swap itself.
+        config, problems = await asyncio.to_thread(validate, self.path)
+        errors = [str(p) for p in problems if not p.warning]
         if config is None:
             errors = errors or [f"{self.path}: invalid map"]
             log.error("reload refused", map=self.path, errors=len(errors), problems=errors)
