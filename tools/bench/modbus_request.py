@@ -342,12 +342,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return standalone(run, ["--quick"] if args.quick else [])
     coro = _client(args.client, args.host, args.port, args.n, args.warmup)
-    if args.loop == "uvloop":
-        import uvloop
+    # The loop gatewayd itself runs under this name (uvloop's with time.monotonic() as its clock).
+    from gatewayd.runtime.daemon import loop_factory
 
-        result = uvloop.run(coro)
-    else:
-        result = asyncio.run(coro)
+    with asyncio.Runner(loop_factory=loop_factory(args.loop)) as runner:
+        result = runner.run(coro)
     print(json.dumps(result), flush=True)
     return 0
 

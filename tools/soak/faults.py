@@ -27,7 +27,7 @@ from typing import Any
 from gatewayd.ctl.control_client import request
 from gatewayd.shm import client
 from gatewayd.shm import meta as sidecar
-from gatewayd.shm.sem import shm_path
+from gatewayd.shm.sem import sem_path, shm_path
 from tools.soak.procs import Stack
 from tools.soak.watch import Watcher
 
@@ -178,7 +178,7 @@ class Faults:
         before = _segment(await _status(self.stack), name)["recreations"]
         samples = self.watcher.segments[name].samples
         removed = client.unlink(name)
-        paths = [shm_path(name), shm_path(sidecar.name_of(name)), shm_path(name).with_name(f"sem.{name}")]
+        paths = [shm_path(name), shm_path(sidecar.name_of(name)), sem_path(name)]
 
         async def back() -> bool:
             return all(p.exists() for p in paths)

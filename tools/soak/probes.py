@@ -5,10 +5,9 @@ from __future__ import annotations
 import os
 import statistics
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-CLK_TCK = os.sysconf("SC_CLK_TCK")
+from tools.bench.common import cpu_ns, status_kb
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,16 +23,11 @@ class ProcSample:
 
 def sample(pid: int, now: float) -> ProcSample:
     """Read the three figures; OSError once the process is gone."""
-    rss = 0
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            rss = int(line.split()[1])
-            break
-    fds = len(os.listdir(f"/proc/{pid}/fd"))
-    # Fields after the parenthesised command name: utime and stime are the 12th and 13th (stat(5) 14 and 15).
-    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    cpu = (int(stat[11]) + int(stat[12])) / CLK_TCK
-    return ProcSample(now, rss, fds, cpu, os.getloadavg()[0])
+    try:
+        rss = status_kb(pid, "VmRSS")
+    except KeyError:  # exiting: the status file has no memory lines any more
+        rss = 0
+    return ProcSample(now, rss, len(os.listdir(f"/proc/{pid}/fd")), cpu_ns(pid) / 1e9, os.getloadavg()[0])
 
 
 @dataclass
