@@ -450,8 +450,28 @@ class Rs485:
     delay_before_rx: float = 0.0
 
 
+class _CharTiming:
+    """What a serial line's settings say of one character on the wire (ModbusRtuBus, SerialBus)."""
+
+    __slots__ = ()
+    baudrate: int
+    parity: Parity
+    stopbits: int
+    bytesize: int
+
+    @property
+    def bits_per_char(self) -> int:
+        """Start bit, data bits, parity bit, stop bits: 10 for 8N1, 11 for 8E1 or 8N2."""
+        return 1 + self.bytesize + (0 if self.parity is Parity.NONE else 1) + self.stopbits
+
+    @property
+    def char_time(self) -> float:
+        """Seconds one character takes on the wire."""
+        return self.bits_per_char / self.baudrate
+
+
 @dataclass(frozen=True, slots=True)
-class ModbusRtuBus:
+class ModbusRtuBus(_CharTiming):
     """A Modbus RTU line (RS-485 or RS-232): one master (gatewayd), many unit ids, one request at a time.
 
     `silence` is the inter-frame gap the master keeps before each request: 3.5 character times, or the spec's
@@ -474,15 +494,6 @@ class ModbusRtuBus:
     backoff_max: float = 10.0
 
     kind = "modbus_rtu"
-
-    @property
-    def bits_per_char(self) -> int:
-        """Start bit, data bits, parity bit, stop bits: 10 for 8N1, 11 for 8E1 or 8N2."""
-        return 1 + self.bytesize + (0 if self.parity is Parity.NONE else 1) + self.stopbits
-
-    @property
-    def char_time(self) -> float:
-        return self.bits_per_char / self.baudrate
 
     @property
     def frame_gap(self) -> float:
@@ -521,7 +532,7 @@ class ModbusUdpBus:
 
 
 @dataclass(frozen=True, slots=True)
-class SerialBus:
+class SerialBus(_CharTiming):
     """A plain UART (or USB serial adapter) carrying one device's own protocol: a BMS, a sensor that prints."""
 
     name: str

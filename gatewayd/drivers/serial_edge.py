@@ -67,6 +67,8 @@ class SerialSettings(Protocol):
     @property
     def bytesize(self) -> int: ...
     @property
+    def char_time(self) -> float: ...
+    @property
     def rs485(self) -> Rs485 | None: ...
 
 
@@ -81,9 +83,7 @@ class SerialEdge:
         rs485 = settings.rs485
         self._rs485 = rs485 if rs485 is not None and rs485.mode != "auto" else None
         self._rts = rs485 if rs485 is not None and rs485.mode == "rts" else None
-        bits = 1 + settings.bytesize + (0 if settings.parity is Parity.NONE else 1) + settings.stopbits
-        self.char_time = bits / settings.baudrate
-        """Seconds one character takes on the wire (start, data, parity and stop bits)."""
+        self.char_time = settings.char_time  # seconds one character takes on the wire
         self._serial: serial.Serial | None = None
         self._fd = -1
         self._loop: asyncio.AbstractEventLoop | None = None
