@@ -35,14 +35,13 @@ from tools.bench.common import (
     cpu_ns,
     python_env,
     ratios,
-    read_line,
     standalone,
     stop,
     suffix,
     tail,
     until,
 )
-from tools.bench.rss import demo_copy, start_sims
+from tools.bench.rss import demo_copy, demo_sims
 
 WARMUP_POLLS = 20  # of each device, before the window opens
 LOOPS = ("asyncio", "uvloop")
@@ -139,15 +138,7 @@ async def run_loops(seconds: float, reps: int) -> list[Figure]:
     cpu: dict[str, list[float]] = {name: [] for name in LOOPS}
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-loops-") as tmpdir:
         tmp = Path(tmpdir)
-        async with (
-            child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", str(tmp / "rs485")) as sims,
-            child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
-            child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms"), "--speed", "60") as bms,
-        ):
-            ports = await start_sims(sims)
-            for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
-                while await read_line(proc, 30.0, what) != "ready":
-                    pass
+        async with demo_sims(tmp, "--speed", "60") as ports:
             for rep in range(reps):
                 for name in LOOPS if rep % 2 == 0 else LOOPS[::-1]:
                     share, reported = await measure(tmp, ports, name, seconds)

@@ -23,9 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from tools.bench.common import REPO, Figure, Stat, child, cpu_ns, ratios, read_line, standalone
+from tools.bench.common import REPO, Figure, Stat, cpu_ns, ratios, standalone
 from tools.bench.loops import warm_demo
-from tools.bench.rss import start_sims
+from tools.bench.rss import demo_sims
 
 BASE = "20fec2a"  # main before this round's board-budget work (issue 11)
 
@@ -63,17 +63,7 @@ async def run_robot(base: str, seconds: float, reps: int) -> list[Figure]:
                        check=True, capture_output=True)
         try:
             checkouts = {"base": worktree, "ours": REPO}
-            async with (
-                child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", str(tmp / "rs485"))
-                as sims,
-                child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
-                child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms"), "--speed", "60")
-                as bms,
-            ):
-                ports = await start_sims(sims)
-                for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
-                    while await read_line(proc, 30.0, what) != "ready":
-                        pass
+            async with demo_sims(tmp, "--speed", "60") as ports:
                 for rep in range(reps):
                     for name in ("base", "ours") if rep % 2 == 0 else ("ours", "base"):
                         share, rate = await measure(tmp, ports, checkouts[name], seconds)

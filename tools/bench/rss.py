@@ -11,8 +11,10 @@ PSS (shared pages divided among their users) and the peak (VmHWM) are noted alon
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import sys
 import tempfile
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -85,6 +87,23 @@ async def start_sims(proc: asyncio.subprocess.Process) -> dict[str, int]:
     return ports
 
 
+@contextlib.asynccontextmanager
+async def demo_sims(tmp: Path, *bms_args: str) -> AsyncIterator[dict[str, int]]:
+    """The demo's simulators in `tmp`, as `make demo` runs them (Modbus TCP conveyor and HC10 and the RS-485
+    line on `tmp/rs485`, both CANopen drives behind `tmp/can0`, the JBD BMS on `tmp/bms`), each ready; the
+    TCP ports by name. Stopped on leaving."""
+    async with (
+        child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", str(tmp / "rs485")) as sims,
+        child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
+        child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms"), *bms_args) as bms,
+    ):
+        ports = await start_sims(sims)
+        for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
+            while await read_line(proc, 30.0, what) != "ready":
+                pass
+        yield ports
+
+
 async def command(config: Config, socket: str) -> None:
     """Write the demo's setpoint once (advancing the writer sequence) and wait until the daemon reports it."""
     device = config.device("conveyor")
@@ -151,16 +170,7 @@ async def run(quick: bool) -> list[Figure]:
     base: list[float] = []
     with tempfile.TemporaryDirectory(prefix="gatewayd-bench-rss-") as tmpdir:
         tmp = Path(tmpdir)
-        rtu = str(tmp / "rs485")
-        async with (
-            child("-m", "tools.sim", "--conveyor-port", "0", "--hc10-port", "0", "--rtu", rtu) as sims,
-            child("-m", "tools.sim.cia402", "--slcan", str(tmp / "can0"), "--nodes", "2,3") as drives,
-            child("-m", "tools.sim.bms", "--protocol", "jbd", "--link", str(tmp / "bms")) as bms,
-        ):
-            ports = await start_sims(sims)
-            for proc, what in ((drives, "the drive simulator"), (bms, "the BMS simulator")):
-                while await read_line(proc, 30.0, what) != "ready":
-                    pass
+        async with demo_sims(tmp) as ports:
             for _ in range(plan.reps):
                 r, p, h = await measure_daemon(tmp, ports, plan)
                 rss.append(r / 1024)
