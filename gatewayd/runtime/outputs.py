@@ -138,8 +138,10 @@ class Outputs:
 
     async def _show_held(self, slot: Slot) -> None:
         """The sidecar says whether the device holds the safe values instead of the segment's content."""
-        if slot.shm is not None and slot.tracker is not None:
-            await self._guard(slot, slot.shm.hold(slot.tracker.holding_safe))
+        shm, tracker = slot.shm, slot.tracker
+        # Checked here first: it runs on every look of every command segment and nearly never changes.
+        if shm is not None and tracker is not None and shm.holding_safe is not tracker.holding_safe:
+            await self._guard(slot, shm.hold(tracker.holding_safe))
 
     async def look(self, *, online: bool) -> None:
         """Look at every command segment; write what the rules ask for when `online`, else only keep time."""

@@ -287,6 +287,11 @@ class Segment:
 
         await self._locked(write)
 
+    @property
+    def holding_safe(self) -> bool:
+        """to_device: what the sidecar says now of the device holding the safe values."""
+        return bool(self._flags & sidecar.FLAG_HOLDING_SAFE)
+
     async def hold(self, holding_safe: bool) -> None:
         """to_device: say in the sidecar whether the device holds the safe values instead of the segment's
         command (a fired deadman); written only when it changes."""
