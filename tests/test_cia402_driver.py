@@ -1,7 +1,7 @@
 """The CiA 402 driver against simulated drives (canopen LocalNodes) on a python-can virtual bus, in one process.
 
 Each test gets its own virtual channel. The sink is a small real one that keeps what it is given; the runtime
-that normally owns it (gatewayd/runtime/sampled.py) is tested through the daemon in test_canopen_daemon.py.
+that normally owns it (gatewayd/runtime/device.py) is tested through the daemon in test_canopen_daemon.py.
 """
 
 from __future__ import annotations

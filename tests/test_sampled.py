@@ -1,4 +1,4 @@
-"""The runtime of non-register devices (gatewayd/runtime/sampled.py) through a real Gateway and real segments.
+"""The runtime of non-register devices (gatewayd/runtime/device.py) through a real Gateway and real segments.
 
 The device here is a small loopback machine written for the test (`Loopback`): a motor whose measured speed
 follows the commanded one, which can go silent, drop its bus, or report an error. It implements the
@@ -94,6 +94,8 @@ class Loopback:
 
 class LoopbackBus:
     """The bus the Loopback device sits on; one per test, reachable from the test through `made`."""
+
+    reconnects_in_place = False
 
     def __init__(self, bus: Bus) -> None:
         self.is_up = False

@@ -61,6 +61,8 @@ def load_codecs(path: str) -> dict[str, MessageCodec]:
 class DbcBus:
     """The SampleBus of a `kind: can` bus: one python-can interface shared by the DBC devices on it."""
 
+    reconnects_in_place = False  # a device's driver is started again after the interface returns
+
     def __init__(self, bus: CanBus) -> None:
         self.bus = bus
         self.link = CanLink.of(bus)

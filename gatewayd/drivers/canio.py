@@ -169,7 +169,7 @@ def _raw(fd: int, baud: int | None) -> None:
 class BatchSink:
     """A driver's Sink in front of the runtime's: while its link delivers a batch of frames, publishes are
     folded into one (latest value of each key and the latest stamp win), handed on right after the batch; at
-    any other time they pass at once. `lost` and `outputs_dropped` hand on what is folded first, keeping order."""
+    any other time they pass at once. Every other call hands on what is folded first, keeping order."""
 
     __slots__ = ("_link", "_pending", "_sink", "_stamp", "coalesced")
 
@@ -212,6 +212,21 @@ class BatchSink:
         """After what was folded: the device no longer holds its commands."""
         self.flush()
         self._sink.outputs_dropped(reason)
+
+    def publish_segment(self, segment: str, values: Mapping[str, Value], stamp: float | None = None) -> None:
+        """After what was folded: a whole segment at once."""
+        self.flush()
+        self._sink.publish_segment(segment, values, stamp)
+
+    def restore_outputs(self, reason: str) -> None:
+        """After what was folded: the device's outputs are restored at the next cycle."""
+        self.flush()
+        self._sink.restore_outputs(reason)
+
+    @property
+    def deadline(self) -> float:
+        """The runtime's: when the device's next poll is due."""
+        return self._sink.deadline
 
 
 class CanLink:

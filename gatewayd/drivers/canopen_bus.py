@@ -90,6 +90,8 @@ class _Periodic:
 class CanopenNetwork:
     """The SampleBus of a canopen bus: opens the interface, runs heartbeat and SYNC, makes the drivers."""
 
+    reconnects_in_place = False  # a device's driver is started again after the bus returns
+
     def __init__(self, bus: CanopenBus) -> None:
         self.config = bus
         self.link = CanLink.of(bus)

@@ -48,6 +48,8 @@ class Listener(Protocol):
 class SerialLine:
     """One UART and the device drivers on it; one exchange at a time (`lock`), bytes to every listener."""
 
+    reconnects_in_place = False  # a device's driver is started again after the bus returns
+
     def __init__(self, bus: SerialBus) -> None:
         self.bus = bus
         self.lock = asyncio.Lock()

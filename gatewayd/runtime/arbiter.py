@@ -2,8 +2,9 @@
 
 On an RS-485 line every request waits for the one before it. Devices keep their own poll periods; when
 several are due, the one whose next deadline is nearest goes first, so a 10 ms I/O module is not starved by a
-1 s energy meter that happened to ask first. A grant covers one device's whole cycle (its reads and writes),
-so a segment is always one consistent snapshot.
+1 s energy meter that happened to ask first. A grant covers one request and its reply
+(gatewayd/runtime/registers.py takes a turn per request), so a slow device's long read plan never holds the
+line while a faster device's deadline passes.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ class Arbiter:
 
     @asynccontextmanager
     async def turn(self, deadline: float) -> AsyncIterator[None]:
-        """Hold the line for one cycle; waiters are served by `deadline` (monotonic seconds), ties in order."""
+        """Hold the line for one request; waiters are served by `deadline` (monotonic seconds), ties in order."""
         if self._busy or self._waiting:
             waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
             heapq.heappush(self._waiting, (deadline, next(self._order), waiter))

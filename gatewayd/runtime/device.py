@@ -1,12 +1,28 @@
-"""One device's task: poll its to_ros segments, carry its to_device commands, keep quality honest.
+"""One device's task, whatever it speaks: its segments, its driver's lifecycle, its quality and its commands.
 
-A cycle runs on a fixed grid of `device.poll`. Each cycle: segments are checked (a peer may have unlinked or
-truncated them), the bus link is ensured, outputs are restored after a loss of contact (safe values first,
-then the level commands of this run unless the deadman fired), to_ros segments are read and published, and
-to_device segments are looked at and their commands written. Command segments are looked at even while the
-device is unreachable, so the deadman keeps time. A unit that times out is backed off on its own, so it costs
-the other devices of a shared bus at most one timeout per backoff step. The ROS -> device half (restore,
-commands, writes) is gatewayd/runtime/outputs.py.
+The driver (a `SampleDriver`, gatewayd/types.py; a register device's is gatewayd/runtime/registers.py) knows
+only its protocol: it produces named values and takes named commands. This task owns the rest:
+
+- A cycle runs on a fixed grid of `device.poll` (gatewayd/runtime/keeper.py `Grid`, on the Gateway's one
+  Scheduler): segments checked (a peer may unlink or truncate them), the driver started if it is not, the
+  outputs restored if due, the driver's cycle, the command segments looked at, untouched segments heartbeaten.
+- device -> ROS: the driver calls `publish(values)` (by point key) or `publish_segment(segment, values)` (by
+  field name) whenever it has a consistent set of values (a register read plan, a BMS reply, a PDO); every
+  segment touched is packed and published at once. A segment whose semaphore is busy is published from a
+  flusher task, latest values winning.
+- Quality, one state machine for every device: GOOD on publish; STALE when a segment's newest sample outlives
+  `stale_after` (a Scheduler entry at the earliest moment one could); a miss (timeout, corrupt reply) only ages
+  the data, from the second miss in a row the device is backed off on its own (so a dead unit costs the other
+  devices of a shared bus at most one timeout per backoff step), COMM_LOST after MISSES_FOR_COMM_LOST in a row,
+  at once on a transport error or when the driver says so; DEVICE_ERROR when the device answers with an error
+  (its commands still go out).
+- ROS -> device (gatewayd/runtime/outputs.py): looked at every cycle, even while the device is unreachable, so
+  the deadman keeps time. After startup and after every loss of contact the outputs are restored: constants,
+  safe values, then the level commands of this run unless the deadman fired.
+- The bus (`BusLink`): opened on demand, shared, backed off. A bus that reconnects in place (Modbus) is re-made
+  between two polls under the running driver; any other bus failure closes the driver, which is started again
+  (with its own backoff) once the bus is back.
+- Stop: at a cycle boundary; safe values and the protocol's halt, driver closed, to_ros segments COMM_LOST.
 """
 
 from __future__ import annotations
@@ -14,28 +30,31 @@ from __future__ import annotations
 import asyncio
 import struct
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Awaitable, Coroutine, Mapping
 from typing import Any
 
 import structlog
 
-from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest, plan_reads
+from gatewayd.codecs.modbus import plan_reads
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, TransportError
-from gatewayd.model import Device, Direction, Quality, Result, ShmSettings, Table, Value
+from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
+from gatewayd.model import Device, Direction, Quality, ShmSettings, Value
+from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
 from gatewayd.runtime.link import BusLink, LinkDown
-from gatewayd.runtime.outputs import Outputs, RegisterWire
+from gatewayd.runtime.outputs import LOG_EVERY, DriverWire, Outputs
+from gatewayd.runtime.registers import arbitrated, register_fields
 from gatewayd.runtime.scheduler import Scheduler
 from gatewayd.runtime.slots import MISSES_FOR_COMM_LOST, DeviceStats, Slot, status_of
+from gatewayd.types import SampleDriver
 
 log = structlog.get_logger()
 
-
+PACK_ERRORS = (ValueError, OverflowError, TypeError, struct.error)
 
 
 class DeviceTask:
-    """Owns one device's segments and runs its poll loop at a fixed period without drift."""
+    """Owns one device's segments, its driver's lifecycle and its command segments; the driver's Sink."""
 
     def __init__(self, device: Device, link: BusLink, shm: ShmSettings, timeout: float,
                  observer: Observer | None = None, scheduler: Scheduler | None = None) -> None:
@@ -44,30 +63,46 @@ class DeviceTask:
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
-        self._slots = [Slot.of(s) for s in device.segments]
-        to_ros_fields = [f for s in device.segments if s.direction is Direction.TO_ROS for f in s.fields]
-        self._plan = plan_reads(to_ros_fields, max_gap=device.max_gap)
         self._timeout = device.timeout if device.timeout is not None else timeout
+        self._slots: list[Slot] = []
+        self._values: list[dict[str, Value]] = []
+        self._index: dict[str, int] = {}
+        self._routes: dict[str, list[tuple[int, str]]] = {}
+        for index, segment in enumerate(device.segments):
+            slot = Slot.of(segment)
+            self._slots.append(slot)
+            self._values.append(slot.layout.unpack(bytes(slot.layout.size)))
+            self._index[segment.name] = index
+            if segment.direction is Direction.TO_ROS:
+                for f in segment.fields:
+                    if f.point is not None:
+                        self._routes.setdefault(f.point.key, []).append((index, f.name))
+        # The longest a healthy cycle can take: every request of a register read plan (at least a start and an
+        # exchange), two per command segment and two more, each one timeout.
+        requests = len(plan_reads(register_fields(device), max_gap=device.max_gap))
         writes = sum(1 for s in self._slots if s.tracker is not None)
-        # The longest a healthy cycle can take: every request of the plan and two per command segment timing out.
-        self.cycle_budget = device.poll + self._timeout * (len(self._plan) + 2 * writes + 2)
-        self._restore = True  # safe values (and replay) due at the next contact: startup, or after a loss
+        self.cycle_budget = device.poll + self._timeout * (max(requests, 2) + 2 * writes + 2)
+        self.deadline = 0.0  # when this device's next poll is due (the Sink's: orders turns on a shared line)
+        self._in_place = link.driver.reconnects_in_place
+        self._driver: SampleDriver | None = None
+        self._started = False
+        self._restore = True  # outputs to restore at the next contact: startup, or after a loss
         self._backoff = Backoff(link.bus.backoff_min, link.bus.backoff_max)
         self._retry_at = 0.0
-        self._timeout_error = ""
         self._misses = 0  # consecutive timeouts / corrupt replies
-        self._looked = False  # whether this cycle already looked at the command segments
-        self._deadline = 0.0  # when this device's next poll is due (orders turns on a shared line)
+        self._flushing: set[int] = set()
+        self._background: set[asyncio.Task[None]] = set()
+        self._pack_failed: set[int] = set()
         self._last_start = 0.0
         self.last_beat = time.monotonic()  # end of the last cycle, for the watchdog
         self._log = log.bind(device=device.name)
-        self._restorers = {s.name: tuple(f.name for f in s.fields if f.restores_outputs)
-                           for s in device.segments if any(f.restores_outputs for f in s.fields)}
-        self._restorer_seen: dict[tuple[str, str], bool] = {}
+        self._limited = RateLimitedLog(self._log, LOG_EVERY)
         self._segments = SegmentKeeper(device, self._slots, shm, observer, self._log)
         self._guard = self._segments.guard
-        self._grid = Grid(device.poll, self.stats, scheduler, align=link.arbiter is None)
-        self._outputs = Outputs(self._slots, self.stats, RegisterWire(device, self._send), self._guard, self._log)
+        self._lose = self._segments.lose
+        self._grid = Grid(device.poll, self.stats, scheduler, align=not arbitrated(link.bus))
+        self._outputs = Outputs(self._slots, self.stats, DriverWire(lambda: self._driver), self._guard, self._log,
+                                run=self._exchange_quietly, halt=self._halt)
 
     @property
     def slots(self) -> tuple[Slot, ...]:
@@ -77,29 +112,139 @@ class DeviceTask:
     # -- segments -----------------------------------------------------------------------------------------
 
     def open_segments(self) -> None:
-        """Create or attach every segment; a segment that fails is reported and retried, the rest carry on."""
+        """Create or attach every segment; one that fails is reported and retried, the rest carry on."""
         self._segments.open_all()
 
     def adopt(self, old: DeviceTask) -> None:
-        """Take over what the task this one replaces holds: open segments with the same layout and, where the
-        segment and the link are unchanged, its command state (so a reload neither re-sends safe values nor
-        forgets a standing command)."""
-        same_link = old.link is self.link
+        """Take over what the task this one replaces on a reload holds: open segments with the same layout and,
+        where the segment and the bus are unchanged, its command state; when all of it carried over, also
+        whether a restore is due (so a reload neither re-sends safe values nor forgets a standing command). The
+        driver itself starts afresh (its settings may have changed); one that boots its device restores it."""
         by_name = self._segments.take_over(old._slots)
+        if old.link is not self.link:
+            return
         carried = True
         for slot in self._slots:
             prev = by_name.get(slot.segment.name)
             if slot.tracker is None:
                 continue
-            if same_link and prev is not None and prev.segment == slot.segment and prev.tracker is not None:
+            if prev is not None and prev.segment == slot.segment and prev.tracker is not None:
                 slot.tracker, slot.result = prev.tracker, prev.result
             else:
                 carried = False
-        if same_link and carried:
+        if carried:
             self._restore = old._restore
 
-    async def _maintain(self) -> None:
-        await self._segments.maintain()
+    # -- the Sink: what the driver calls, on the loop ----------------------------------------------------------
+
+    def publish(self, values: Mapping[str, Value], stamp: float | None = None) -> None:
+        """Update every to_ros field fed by these keys and publish each segment touched, now."""
+        touched: list[int] = []
+        routes = self._routes
+        for key, value in values.items():
+            route = routes.get(key)
+            if route is None:
+                continue
+            for index, name in route:
+                self._values[index][name] = value
+                if index not in touched:
+                    touched.append(index)
+        if touched:
+            stamp_ns = time.time_ns() if stamp is None else int(stamp * 1e9)
+            now = time.monotonic()
+            for index in touched:
+                self._emit(index, stamp_ns, now)
+        self._heard()
+
+    def publish_segment(self, segment: str, values: Mapping[str, Value], stamp: float | None = None) -> None:
+        """One whole to_ros segment by field name, published now."""
+        index = self._index[segment]
+        self._values[index] = dict(values)
+        self._emit(index, time.time_ns() if stamp is None else int(stamp * 1e9), time.monotonic())
+        self._heard()
+
+    def _heard(self) -> None:
+        if self._misses:
+            self._misses = 0
+            self._backoff.reset()
+            if self._started:  # a miss backoff ends with the device heard (an event-driven one between polls)
+                self._retry_at = 0.0
+        if self.state is not Quality.GOOD:
+            if self.state is not Quality.NOT_YET:
+                self._log.info("device recovered", was=self.state.name)
+            self.state = Quality.GOOD
+
+    def _emit(self, index: int, stamp_ns: int, now: float) -> None:
+        slot = self._slots[index]
+        if slot.shm is None:
+            return
+        try:
+            data = slot.layout.pack(self._values[index])
+        except PACK_ERRORS as exc:  # the device sent a value its field cannot hold: this segment ages, STALE
+            if index not in self._pack_failed:
+                self._pack_failed.add(index)
+                self._log.error("device value does not fit the segment", segment=slot.segment.name, error=str(exc))
+            self.stats.device_errors += 1
+            return
+        self._pack_failed.discard(index)
+        try:
+            if not slot.shm.try_publish(data, Quality.GOOD, stamp_ns):
+                self._flush_later(index, stamp_ns)
+        except SegmentError as exc:
+            self._lose(slot, exc)
+            return
+        slot.quality, slot.last_good, slot.written = Quality.GOOD, now, True
+
+    def _flush_later(self, index: int, stamp_ns: int) -> None:
+        """The semaphore is busy (a reader holds it): publish from a task, with the latest values then."""
+        if index in self._flushing:
+            return
+        self._flushing.add(index)
+
+        async def flush() -> None:
+            try:
+                slot = self._slots[index]
+                if slot.shm is not None:
+                    await self._guard(slot, slot.shm.publish(slot.layout.pack(self._values[index]), Quality.GOOD,
+                                                              stamp_ns))
+            finally:
+                self._flushing.discard(index)
+
+        self._spawn(flush())
+
+    def lost(self, quality: Quality, reason: str) -> None:
+        """The driver says the device is gone (COMM_LOST) or in error (DEVICE_ERROR)."""
+        self._spawn(self._failed(quality, reason))
+
+    def outputs_dropped(self, reason: str) -> None:
+        """The driver says the device no longer holds what it was sent (a drive halted, faulted, rebooted or was
+        re-enabled at zero): every level value is sent again at the writer's next advance, so APPLIED keeps
+        meaning the device has it."""
+        for slot in self._slots:
+            if slot.tracker is not None:
+                slot.tracker.invalidate()
+        self._limited.info("device dropped its outputs; the next command is sent again", key="dropped",
+                           reason=reason)
+
+    def restore_outputs(self, reason: str) -> None:
+        """The driver says the device dropped its outputs and settings by itself (an I/O module's watchdog
+        expired): restore them at the next cycle, exactly as after a loss of contact."""
+        self._log.warning("device dropped its outputs; restoring them", reason=reason)
+        self._restore = True
+
+    def _spawn(self, work: Coroutine[Any, Any, None]) -> None:
+        task = asyncio.get_running_loop().create_task(work)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _failed(self, quality: Quality, reason: str) -> None:
+        if self.state is not quality:
+            self._log.error("device failed", quality=quality.name, error=reason)
+        if quality is Quality.COMM_LOST:
+            self._restore = True  # what the device holds from us is unknown from now on
+        self.state = quality
+        self.stats.last_error = reason
+        await self._segments.set_to_ros(quality)
 
     # -- the loop -----------------------------------------------------------------------------------------
 
@@ -108,7 +253,7 @@ class DeviceTask:
         self._grid.request_stop()
 
     async def run(self) -> None:
-        """Poll at `device.poll` on a fixed grid: a late cycle skips missed slots, it never drifts."""
+        """Cycle at `device.poll` on a fixed grid: a late cycle skips missed slots, it never drifts."""
         with structlog.contextvars.bound_contextvars(device=self.device.name):
             self._segments.start_freshness(self._grid.scheduler, slack=self.device.poll)
             try:
@@ -117,203 +262,199 @@ class DeviceTask:
                 self._segments.stop_freshness()
 
     async def cycle(self, deadline: float | None = None) -> None:
-        """One poll: segments checked, link ensured, outputs restored if due, to_ros published, commands carried.
-
-        `deadline` (loop time) is when the next poll is due: on a shared serial line it orders the turns."""
+        """One cycle: segments checked, driver started if needed, outputs restored if due, the driver's cycle,
+        command segments looked at, untouched segments heartbeaten. `deadline` (loop time): when the next poll
+        is due."""
         start = time.monotonic()
         if self._last_start:
             interval = (start - self._last_start) * 1000
             self.stats.period_ms = interval if self.stats.polls < 2 else 0.9 * self.stats.period_ms + 0.1 * interval
         self._last_start = start
-        await self._maintain()
-        self._looked = False
-        self._deadline = deadline if deadline is not None else start + self.device.poll
-        if start < self._retry_at and self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
-            # Backed off after a second miss in a row: skip this slot; the data ages (and turns STALE if it lasts), the
-            # commands wait for the next look. Not an error, not a loss of contact.
-            self.stats.polls += 1
-            await self._touch()
-            self.last_beat = time.monotonic()
-            return
-        try:
-            if start < self._retry_at:
-                raise LinkDown(f"{self._timeout_error}; retrying in {self._retry_at - start:.2f}s")
-            poll_error = await self._exchange()
-            if poll_error is not None:
-                raise poll_error
-        except DeviceError as exc:
-            self.stats.device_errors += 1
-            await self._failed(Quality.DEVICE_ERROR, exc)
-        except TransportError as exc:
-            await self._lost_contact(exc)
-            if not self._looked:  # the command segments still get their look: the deadman keeps time
-                await self._commands(online=False)
+        await self._segments.maintain()
+        self.deadline = deadline if deadline is not None else start + self.device.poll
+        if not self._started:
+            online = await self._ensure_started()
+        elif start < self._retry_at:
+            # Backed off after a second miss in a row: skip this slot. Before COMM_LOST that is not an error:
+            # the data ages (STALE if it lasts) and the commands wait for the next look.
+            if self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
+                self.stats.polls += 1
+                await self._segments.touch(self.state)
+                self.last_beat = time.monotonic()
+                return
+            online = False
+        elif self._in_place:  # a connection dropped since the last poll is re-made now, before anything is sent
+            online = await self._exchange(self.link.ensure())
         else:
-            self._ok()
-        finally:
-            self.stats.polls += 1
-            await self._touch()
+            online = True
+        if online and self._restore:
+            online = await self._exchange(self._restore_outputs())
+        if online:
+            online = await self._exchange(self._driver_cycle())
+        await self._outputs.look(online=online and self._started and self.state is not Quality.COMM_LOST)
+        await self._segments.touch(self.state)
+        self.stats.polls += 1
         self.last_beat = time.monotonic()
         self.stats.latency_ms = (self.last_beat - start) * 1000
 
-    async def _exchange(self) -> DeviceError | None:
-        """The bus part of a cycle: link, restore, poll, commands; a refused read is returned, not raised,
-        so that the commands still go out."""
-        await self.link.ensure()
-        if self._restore:
-            await self._restore_outputs()
-        poll_error: DeviceError | None = None
+    async def _ensure_started(self) -> bool:
+        now = time.monotonic()
+        if now < self._retry_at:
+            return False
         try:
-            await self._poll()
-        except DeviceError as exc:
-            poll_error = exc
-        self._looked = True
-        await self._commands(online=True)
-        return poll_error
+            await self.link.ensure()
+            await self._start_driver()
+        except LinkDown as exc:  # the bus is down and backing off: its backoff says when to try again
+            await self._failed(Quality.COMM_LOST, str(exc))
+            return False
+        except (GatewayError, TimeoutError) as exc:
+            self.stats.errors += 1
+            await self._failed(Quality.COMM_LOST, str(exc) or "start timed out")
+            self._retry_at = now + self._backoff.next_delay()
+            await self._close_driver()
+            return False
+        self._backoff.reset()
+        self._started = True
+        if not self._in_place:  # a boot or a handshake: the device may hold none of our outputs now
+            self._restore = True
+            self._log.info("device started")
+        return True
 
-    async def _read(self, plan: Sequence[ReadRequest]) -> RegisterImage:
-        """The read plan; on a shared serial line one earliest-deadline-first turn per transaction, so a slow
-        device's long reads never hold the line for a whole cycle while a fast device waits."""
-        driver, unit, arbiter = self.link.driver, self.device.unit_id, self.link.arbiter
-        if arbiter is None:
-            return await driver.read(unit, plan, timeout=self._timeout)
-        image: dict[tuple[Table, int], int] = {}
-        for request in plan:
-            async with arbiter.turn(self._deadline):
-                image.update(await driver.read(unit, (request,), timeout=self._timeout))
-        return image
+    async def _start_driver(self) -> None:
+        if self._driver is None:
+            self._driver = self.link.driver.attach(self.device)
+        async with asyncio.timeout(self.cycle_budget):
+            await self._driver.start(self)
 
-    async def _send(self, batch: Sequence[WriteRequest]) -> None:
-        driver, unit, arbiter = self.link.driver, self.device.unit_id, self.link.arbiter
-        if arbiter is None:
-            await driver.write(unit, batch, timeout=self._timeout)
+    async def _driver_cycle(self) -> None:
+        assert self._driver is not None
+        if self._in_place:  # each request is bounded by its own timeout
+            await self._driver.cycle()
             return
-        for request in batch:
-            async with arbiter.turn(self._deadline):
-                await driver.write(unit, (request,), timeout=self._timeout)
+        async with asyncio.timeout(self.cycle_budget):
+            await self._driver.cycle()
 
-    async def _lost_contact(self, exc: TransportError) -> None:
-        if isinstance(exc, DeviceTimeout):
-            # This unit did not answer (or its answer was corrupt): back it off on its own; the link itself
-            # may be fine for the others. A single miss is not a loss of contact: the data ages (and turns
-            # STALE), but COMM_LOST, and the safe values on recovery, come after MISSES_FOR_COMM_LOST in a row.
+    async def _exchange(self, work: Awaitable[None]) -> bool:
+        """Run a driver exchange; sort what goes wrong into misses, losses and device errors. False when the
+        device was not reached (nothing more should go to it this cycle)."""
+        try:
+            await work
+        except (DeviceTimeout, TimeoutError) as exc:  # FrameError is a DeviceTimeout: a miss too
             self.stats.timeouts += 1
+            self.stats.errors += 1
             self._misses += 1
-            self._timeout_error = str(exc)
+            self.stats.last_error = str(exc) or "timed out"
             if self._misses > 1:  # a lone miss is retried at the next poll; from the second on, back off
                 self._retry_at = time.monotonic() + self._backoff.next_delay()
-            if self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
-                self.stats.last_error = str(exc)
-                return
-        elif not isinstance(exc, LinkDown):
-            await self.link.lost(str(exc))
-        self._restore = True
-        await self._failed(Quality.COMM_LOST, exc)
-
-    def _ok(self) -> None:
-        if self.state is not Quality.GOOD and self.state is not Quality.NOT_YET:
-            self._log.info("device recovered", was=self.state.name)
-        self.state = Quality.GOOD
-        self._misses = 0
-        self._backoff.reset()
-
-    async def _failed(self, quality: Quality, exc: GatewayError) -> None:
-        if not isinstance(exc, LinkDown):  # a cycle skipped while backing off is not a new error
+            if self._misses >= MISSES_FOR_COMM_LOST or self.state is not Quality.GOOD:
+                await self._failed(Quality.COMM_LOST, self.stats.last_error)
+            return False
+        except LinkDown as exc:  # a shared connection that another device's request lost, backing off
+            await self._failed(Quality.COMM_LOST, str(exc))
+            return False
+        except TransportError as exc:
             self.stats.errors += 1
-        self.stats.last_error = str(exc)
-        if self.state is not quality:
-            self._log.error("device failed", quality=quality.name, error=str(exc))
-        self.state = quality
-        await self._segments.set_to_ros(quality)
+            await self._drop(str(exc))
+            return False
+        except DeviceError as exc:
+            self.stats.errors += 1
+            self.stats.device_errors += 1
+            await self._failed(Quality.DEVICE_ERROR, str(exc))
+        return True
 
-    async def _touch(self) -> None:
-        await self._segments.touch(self.state)
+    async def _exchange_quietly(self, work: Awaitable[None]) -> None:
+        await self._exchange(work)
 
-    # -- device -> ROS ------------------------------------------------------------------------------------
-
-    async def _poll(self) -> None:
-        if not self._plan:
+    async def _drop(self, reason: str) -> None:
+        """The device's transport failed: COMM_LOST; a connection that reconnects in place is dropped and re-made
+        with the bus's backoff; any other driver is closed and started again with the device's."""
+        await self._failed(Quality.COMM_LOST, reason)
+        if self._in_place:
+            await self.link.lost(reason)
             return
-        image = await self._read(self._plan)
-        stamp = time.time_ns()
-        now = time.monotonic()
-        for slot in self._slots:
-            if slot.segment.direction is not Direction.TO_ROS or slot.shm is None:
-                continue
+        await self._close_driver()
+        if not self.link.up:  # the bus itself failed (port gone, interface down): reopen it with backoff
+            await self.link.lost(reason)
+        self._retry_at = time.monotonic() + self._backoff.next_delay()
+
+    async def _close_driver(self) -> None:
+        driver, self._driver, self._started = self._driver, None, False
+        if driver is not None:
             try:
-                values = {name: dec(image) for name, dec in slot.decoders}
-                data = slot.layout.pack(values)
-                if self._restorers:
-                    self._watch_restorers(slot, values)
-            except (ValueError, OverflowError, struct.error) as exc:
-                raise DeviceError(f"segment {slot.segment.name}: device sent a value that does not fit: {exc}") from exc
-            await self._guard(slot, slot.shm.publish(data, Quality.GOOD, stamp))
-            slot.quality, slot.last_good, slot.written = Quality.GOOD, now, True
+                await driver.close()
+            except GatewayError as exc:
+                self._log.warning("driver close failed", error=str(exc))
 
-    def _watch_restorers(self, slot: Slot, values: Mapping[str, Value]) -> None:
-        """A `restores_outputs` bit that turns true (e.g. the module's watchdog expired and dropped its outputs):
-        restore them at the next cycle, exactly as after a loss of contact."""
-        for name in self._restorers.get(slot.segment.name, ()):
-            now_set = bool(values.get(name))
-            key = (slot.segment.name, name)
-            if now_set and not self._restorer_seen.get(key, False):
-                self._log.warning("device dropped its outputs; restoring them", segment=slot.segment.name,
-                                  field=name)
-                self._restore = True
-            self._restorer_seen[key] = now_set
-
-    # -- ROS -> device: gatewayd/runtime/outputs.py ----------------------------------------------------------
+    # -- ROS -> device ------------------------------------------------------------------------------------
 
     async def _restore_outputs(self) -> None:
         await self._outputs.restore()
         self._restore = False
 
-    async def _commands(self, *, online: bool) -> None:
-        await self._outputs.look(online=online)
+    async def _halt(self, reason: str) -> None:
+        if self._driver is not None:
+            await self._driver.halt(reason)
 
     # -- stop ---------------------------------------------------------------------------------------------
 
     async def stop(self) -> None:
-        """Write safe values (reconnecting once if needed, bounded by the timeout), then mark and close segments.
+        """Safe values and the protocol's halt (a connection that reconnects in place is re-made for them, at
+        once), driver closed, to_ros segments COMM_LOST, segments closed.
 
-        Called after run() has returned at a cycle boundary. A failure is logged at ERROR: the device then
-        keeps its last command, which is exactly what the operator must know.
-        """
-        pending = [s for s in self._slots if s.tracker is not None and s.tracker.safe_values()]
-        if pending:
+        Called after run() returned at a cycle boundary. A failure is logged at ERROR: the device then keeps
+        its last command (a CANopen drive still stops by itself when gatewayd's heartbeat ends)."""
+        names = [s.segment.name for s in self._slots if s.tracker is not None and s.tracker.safe_values()]
+        force = self._in_place and bool(names)  # reachable now, whatever the backoff says: the last chance
+        if self._started or force:
             try:
-                async with asyncio.timeout(self._timeout * (2 + len(pending))):
-                    await self.link.ensure(force=True)
-                    for slot in pending:
-                        assert slot.tracker is not None
-                        if await self._outputs.write(slot, slot.tracker.safe_values()) is Result.DEVICE_ERROR:
-                            raise DeviceError("the device refused the safe values")
-                self._log.info("safe values written", segments=[s.segment.name for s in pending])
+                if force:
+                    async with asyncio.timeout(self._timeout * 2):
+                        await self.link.ensure(force=True)
+                        if not self._started:
+                            await self._start_driver()
+                            self._started = True
+                confirmed = await self._outputs.stop_all("gatewayd stopping", self._timeout * 2)
             except (GatewayError, TimeoutError) as exc:
                 self._log.error("SAFE VALUES NOT WRITTEN at stop: the device keeps its last command",
                                 error=str(exc) or "timed out")
+            else:
+                if not confirmed:
+                    self._log.error("SAFE VALUES NOT WRITTEN at stop: the device keeps its last command")
+                elif names:
+                    self._log.info("safe values written", segments=names)
+        await self._close_driver()
+        for task in list(self._background):
+            task.cancel()
         await self._segments.close_all(mark_lost=True)
 
     async def failsafe(self) -> None:
-        """After a crash of this task: safe values to the device at once, each write bounded by the timeout;
-        never raises (the supervisor restarts the task after its backoff, and the restore then starts from safe
-        values)."""
-        self._restore = True
+        """After a crash of this task: safe values and the protocol's halt now, each step on its own; never
+        raises. The driver is started again (and the outputs restored from safe values) when the supervisor runs
+        us again."""
         self._outputs.drop_commands()
         try:
-            if not await self._outputs.stop_all("device task crashed", self._timeout * 2):
+            if (self._driver is not None and self._started
+                    and not await self._outputs.stop_all("device task crashed", self._timeout * 2)):
                 self._log.error("SAFE VALUES NOT WRITTEN after a crash")
         except Exception as exc:  # a crashed task's last act must not crash the supervisor too
             self._log.error("SAFE VALUES NOT WRITTEN after a crash", error=repr(exc))
+        try:
+            await self._close_driver()
+        except Exception as exc:
+            self._log.error("driver close failed after a crash", error=repr(exc))
+        self._restore = True
 
     async def release(self, names: set[str]) -> None:
         """Safe values for these command segments, which a reload drops."""
         await self._outputs.stop_all("dropped by a reload", self._timeout * 2, names)
 
     def close_segments(self) -> None:
-        """Close (never unlink) segments without touching the device (used when a reload replaces us)."""
+        """Close (never unlink) segments without touching the device (a reload replaces us)."""
         self._segments.close_now()
 
     def status(self) -> dict[str, Any]:
-        """A JSON-ready picture of this device for the control socket."""
-        return status_of(self.device, self.state, self.stats, self._slots, self.link.stats.reconnects)
+        """A JSON-ready picture of this device for the control socket, with the driver's own counters."""
+        entry = status_of(self.device, self.state, self.stats, self._slots, self.link.stats.reconnects)
+        if self._driver is not None:
+            entry["driver"] = self._driver.status()
+        return entry

@@ -16,7 +16,7 @@ from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
 from gatewayd.runtime.device import DeviceTask
 from gatewayd.runtime.keeper import Observer
 from gatewayd.runtime.link import BusLink
-from gatewayd.runtime.sampled import SampleDeviceTask, SampleLink
+from gatewayd.runtime.registers import RegisterBus
 from gatewayd.runtime.scheduler import Scheduler
 from gatewayd.types import RegisterDriver, SampleBus
 
@@ -24,8 +24,6 @@ log = structlog.get_logger()
 
 DriverFactory = Callable[[Bus], RegisterDriver]
 SampleBusFactory = Callable[[Bus], SampleBus]
-Link = BusLink | SampleLink
-Task = DeviceTask | SampleDeviceTask
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,8 +50,8 @@ class Gateway:
         self._observer = observer  # told of every to_ros update of every segment (the zenoh publisher)
         self._factory = driver_factory
         self._sample_factory = sample_bus_factory
-        self._links: dict[str, Link] = {}
-        self._tasks: dict[str, Task] = {}
+        self._links: dict[str, BusLink] = {}
+        self._tasks: dict[str, DeviceTask] = {}
         self._runners: dict[str, asyncio.Task[None]] = {}
         self._scheduler = Scheduler()  # one timer for every device's poll slots and freshness deadlines
         self.started_at = time.monotonic()
@@ -65,33 +63,26 @@ class Gateway:
         for device in self.config.devices:
             self._start_device(device, self.config)
 
-    def _link(self, bus: Bus) -> Link:
+    def _link(self, bus: Bus) -> BusLink:
         link = self._links.get(bus.name)
         if link is None or link.bus != bus:
             if bus.kind in REGISTER_BUS_KINDS:
-                link = BusLink(bus, self._factory(bus))
+                link = BusLink(bus, RegisterBus(bus, self._factory(bus)))
             else:
-                link = SampleLink(bus, self._sample_factory(bus))
+                link = BusLink(bus, self._sample_factory(bus))
             self._links[bus.name] = link
         return link
 
-    def _start_device(self, device: Device, config: Config, old: Task | None = None) -> None:
+    def _start_device(self, device: Device, config: Config, old: DeviceTask | None = None) -> None:
         bus = config.bus(device.bus)
-        link = self._link(bus)
-        task: Task
-        if isinstance(link, BusLink):
-            task = DeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer, self._scheduler)
-            if isinstance(old, DeviceTask):
-                task.adopt(old)
-        else:
-            task = SampleDeviceTask(device, link, config.gateway.shm, bus.timeout, self._observer, self._scheduler)
-            if isinstance(old, SampleDeviceTask):
-                task.adopt(old)
+        task = DeviceTask(device, self._link(bus), config.gateway.shm, bus.timeout, self._observer, self._scheduler)
+        if old is not None:
+            task.adopt(old)
         task.open_segments()
         self._tasks[device.name] = task
         self._runners[device.name] = asyncio.create_task(self._supervise(task), name=f"device:{device.name}")
 
-    async def _supervise(self, task: Task) -> None:
+    async def _supervise(self, task: DeviceTask) -> None:
         """The device-task boundary: an unexpected error is logged, the device marked, the task restarted."""
         backoff = Backoff(1.0, 30.0)
         while True:
@@ -108,7 +99,7 @@ class Gateway:
                 await task.failsafe()
                 await asyncio.sleep(backoff.next_delay())
 
-    async def _halt(self, name: str) -> Task:
+    async def _halt(self, name: str) -> DeviceTask:
         """Let the device finish its cycle (never cut a request or a command in half), then take it out."""
         task = self._tasks.pop(name)
         runner = self._runners.pop(name)
@@ -121,7 +112,7 @@ class Gateway:
             await asyncio.gather(runner, return_exceptions=True)
         return task
 
-    async def _stop_device(self, name: str, *, safe: bool) -> Task:
+    async def _stop_device(self, name: str, *, safe: bool) -> DeviceTask:
         task = await self._halt(name)
         if safe:
             await task.stop()
@@ -183,7 +174,7 @@ class Gateway:
         return report
 
     @staticmethod
-    async def _release(task: Task, names: set[str]) -> None:
+    async def _release(task: DeviceTask, names: set[str]) -> None:
         """Safe values for command segments a reload drops from a restarted device (bounded, logged)."""
         try:
             async with asyncio.timeout(max(1.0, task.cycle_budget)):
@@ -223,16 +214,10 @@ class Gateway:
         return text
 
     @staticmethod
-    def _bus_status(link: Link) -> dict[str, Any]:
-        entry: dict[str, Any] = {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
-                                 "reconnects": link.stats.reconnects, "failures": link.stats.failures}
-        if isinstance(link, SampleLink):
-            entry["traffic"] = link.driver.status()
-            return entry
-        entry["traffic"] = link.driver.stats.as_json()  # part of the driver contract (gatewayd.types)
-        if link.arbiter is not None:
-            entry["turns"] = link.arbiter.grants
-        return entry
+    def _bus_status(link: BusLink) -> dict[str, Any]:
+        return {"kind": link.bus.kind, "up": link.up, "connects": link.stats.connects,
+                "reconnects": link.stats.reconnects, "failures": link.stats.failures,
+                "traffic": link.driver.status()}
 
     def status(self) -> dict[str, Any]:
         """The whole picture for `gatewayctl status`."""

@@ -1,12 +1,11 @@
 """A device's segments as its task keeps them, whatever the device speaks: open, check, age, close.
 
-Both device tasks — register devices (runtime/device.py) and devices whose drivers produce named values
-(runtime/sampled.py) — hold one `SegmentKeeper` over their slots. It opens every segment (one that fails is
-reported and retried every REOPEN_AFTER seconds; the rest carry on), checks them for a peer's unlink or
-truncation (a re-created command segment gets a new baseline; a fresh one is seeded with the safe values),
+The device task (runtime/device.py) holds one `SegmentKeeper` over its slots. It opens every segment (one that
+fails is reported and retried every REOPEN_AFTER seconds; the rest carry on), checks them for a peer's unlink
+or truncation (a re-created command segment gets a new baseline; a fresh one is seeded with the safe values),
 contains segment errors (`guard`), marks to_ros segments STALE when a sample outlives `stale_after` (a
 scheduler entry at the earliest moment one could), heartbeats what a cycle left untouched, and closes them.
-`Grid` is the fixed-period loop both tasks cycle on.
+`Grid` is the fixed-period loop the task cycles on.
 """
 
 from __future__ import annotations

@@ -1,20 +1,17 @@
-"""One bus connection shared by the devices on it: connect on demand, back off after failures, count."""
+"""One bus shared by the devices on it: open on demand, back off after failures, count."""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
-from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import structlog
 
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import TransportError
-from gatewayd.model import Bus, ModbusRtuBus
-from gatewayd.runtime.arbiter import Arbiter
-from gatewayd.types import RegisterDriver
+from gatewayd.model import Bus
+from gatewayd.types import SampleBus
 
 log = structlog.get_logger()
 
@@ -32,13 +29,14 @@ class LinkStats:
     failures: int = 0
 
 
-class Reconnecting:
-    """What every bus link shares: open on demand under one lock, back off after failures, count.
+class BusLink:
+    """One bus (a Modbus connection, a UART, a CAN interface) and its `SampleBus`, shared by its devices: opened
+    on demand under one lock, backed off after failures, counted. Devices call `ensure()` before they need it
+    and `lost()` when a request says it died."""
 
-    Subclasses say how their transport reports being up and how it is opened and closed."""
-
-    def __init__(self, bus: Bus) -> None:
+    def __init__(self, bus: Bus, driver: SampleBus) -> None:
         self.bus = bus
+        self.driver = driver
         self.stats = LinkStats()
         self._backoff = Backoff(bus.backoff_min, bus.backoff_max)
         self._retry_at = 0.0
@@ -49,14 +47,14 @@ class Reconnecting:
 
     @property
     def up(self) -> bool:
-        """Whether the transport is usable right now."""
-        raise NotImplementedError
+        """Whether the bus is open now."""
+        return self.driver.up
 
     async def _open(self) -> None:
-        raise NotImplementedError
+        await self.driver.open()
 
     async def _close(self) -> None:
-        raise NotImplementedError
+        await self.driver.close()
 
     async def ensure(self, *, force: bool = False) -> None:
         """Connect if down and the backoff allows (`force`: regardless, for the safe values at stop); raise
@@ -96,33 +94,3 @@ class Reconnecting:
         """Close the connection for good (the daemon stops, or a reload dropped this bus)."""
         await self._close()
 
-
-class BusLink(Reconnecting):
-    """Owns a register driver; devices call `ensure()` before a request and `lost()` when a request says the
-    link died."""
-
-    def __init__(self, bus: Bus, driver: RegisterDriver) -> None:
-        super().__init__(bus)
-        self.driver = driver
-        # A serial line carries one request at a time for every unit on it: devices take turns, EDF.
-        self.arbiter = Arbiter() if isinstance(bus, ModbusRtuBus) else None
-
-    @contextlib.asynccontextmanager
-    async def turn(self, deadline: float) -> AsyncIterator[None]:
-        """The bus for one device cycle: EDF turns on a shared serial line, free use on TCP/UDP."""
-        if self.arbiter is None:
-            yield
-            return
-        async with self.arbiter.turn(deadline):
-            yield
-
-    @property
-    def up(self) -> bool:
-        """Whether the driver holds a usable connection right now."""
-        return self.driver.connected
-
-    async def _open(self) -> None:
-        await self.driver.connect()
-
-    async def _close(self) -> None:
-        await self.driver.close()

@@ -1,15 +1,12 @@
 """The ROS -> device half of every device: restore outputs, look at command segments, write commands.
 
 The rules themselves (what is a command, the deadman, what the device has) are gatewayd/runtime/commands.py;
-this module applies them to the wire, the same way for register devices and for devices whose drivers take
-named values: range-check each field (a `Wire` says how), refuse a command whole when one field is refused,
-send the rest, tell the tracker what the device now has, report the result against the writer's sequence,
-and say in the sidecar whether the device holds the safe values. Two wires exist:
-
-- `RegisterWire`: the Modbus codec encodes (scale, offset, range, wire encoding) into register words, which
-  go out in as few write requests as possible (`plan_writes`).
-- `DriverWire`: `codecs.limits` checks engineering values, which the device's `SampleDriver.command` takes
-  by point key; its own verdict (a drive not enabled: REFUSED) counts like the range check's.
+this module applies them to the wire: range-check each field, refuse a command whole when one field is
+refused, send the rest through the device's `SampleDriver.command`, tell the tracker what the device now has,
+report the result against the writer's sequence, and say in the sidecar whether the device holds the safe
+values. The range check (`DriverWire.prepare`) is the Modbus codec's for a register field (scale, offset,
+range and what the wire encoding can hold) and `codecs.limits` for a field a driver takes by point key; the
+driver's own verdict (a drive not enabled: REFUSED) counts like the range check's.
 """
 
 from __future__ import annotations
@@ -17,66 +14,42 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any
 
 import structlog
 
 from gatewayd.codecs import limits
-from gatewayd.codecs.modbus import WriteRequest, encode, plan_writes
-from gatewayd.errors import DeviceError, GatewayError, TransportError
-from gatewayd.model import Device, Quality, Result, Value
+from gatewayd.codecs.modbus import encode
+from gatewayd.errors import DeviceError, GatewayError
+from gatewayd.model import Quality, Result, Value
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.slots import DeviceStats, Slot
 from gatewayd.types import SampleDriver
 
 LOG_EVERY = 5.0  # seconds between two log lines of one repeating command problem
 
-Send = Callable[[Sequence[WriteRequest]], Awaitable[None]]
 Guard = Callable[[Slot, Awaitable[Any]], Awaitable[Any]]
 Run = Callable[[Awaitable[None]], Awaitable[None]]  # how the task runs an exchange (its error handling)
 Halt = Callable[[str], Awaitable[None]]  # the protocol's stop beyond safe values (a drive's quick stop)
 
 
-class Wire(Protocol):
-    """How one device kind puts checked values on the wire."""
-
-    def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
-        """(result, reason, part) for one field; None when the field does not reach this device."""
-        ...
-
-    async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
-        """Send the prepared parts of one command; the device's verdict. Raises DeviceError/TransportError."""
-        ...
-
-
-class RegisterWire:
-    """Register devices: the Modbus codec's words, coalesced into requests that `send` puts on the bus."""
-
-    def __init__(self, device: Device, send: Send) -> None:
-        self._device = device
-        self._send = send
-
-    def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
-        enc = encode(slot.segment.field(name), value)
-        return enc.result, enc.reason, enc.words
-
-    async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
-        words: dict[Any, int] = {}
-        for part in parts:
-            assert isinstance(part, dict)
-            words.update(part)
-        await self._send(plan_writes(words, write_fc=self._device.write_fc))
-        return Result.APPLIED
-
-
 class DriverWire:
-    """Devices whose driver takes named values: range-checked here, handed over by point key."""
+    """How checked values reach the device's driver (`driver()`: None while it is not started)."""
 
     def __init__(self, driver: Callable[[], SampleDriver | None]) -> None:
         self._driver = driver
 
     def prepare(self, slot: Slot, name: str, value: Value) -> tuple[Result, str | None, object] | None:
+        """(result, reason, (key, value to send)) for one field; None when the field does not reach the device.
+
+        A register field goes by name with the value the codec will encode (the clamped one when CLAMPED: the
+        driver encodes it again, to the same words); a point field by its key."""
         field = slot.segment.field(name)
+        if field.target is not None:
+            enc = encode(field, value)
+            if enc.result is Result.REFUSED:
+                return Result.REFUSED, enc.reason, None
+            return enc.result, enc.reason, (name, value if enc.result is Result.APPLIED else enc.value)
         if field.point is None:
             return None
         checked = limits.check(field, value)
@@ -85,6 +58,7 @@ class DriverWire:
         return checked.result, checked.reason, (field.point.key, checked.value)
 
     async def send(self, slot: Slot, parts: Sequence[object]) -> Result:
+        """Send the prepared parts of one command; the device's verdict. Raises DeviceError/TransportError."""
         driver = self._driver()
         if driver is None:
             raise DeviceError("the device's driver is not started")
@@ -95,17 +69,13 @@ class DriverWire:
         return await driver.command(slot.segment.name, keyed)
 
 
-async def _await(work: Awaitable[None]) -> None:
-    await work
-
-
 class Outputs:
     """Carries one device's commands over its `wire`; `guard` contains segment errors, `run` runs an exchange
-    with the task's error handling (register devices let bus errors through to their cycle; sample devices
-    sort them into misses and losses), `halt` is the protocol's own stop after safe values, if it has one."""
+    with the task's error handling (it sorts bus errors into misses and losses), `halt` is the protocol's own
+    stop after safe values, if it has one."""
 
-    def __init__(self, slots: list[Slot], stats: DeviceStats, wire: Wire, guard: Guard,
-                 log: structlog.typing.FilteringBoundLogger, *, run: Run = _await, halt: Halt | None = None) -> None:
+    def __init__(self, slots: list[Slot], stats: DeviceStats, wire: DriverWire, guard: Guard,
+                 log: structlog.typing.FilteringBoundLogger, *, run: Run, halt: Halt) -> None:
         self._slots = slots
         self._stats = stats
         self._wire = wire
@@ -179,11 +149,7 @@ class Outputs:
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
                 slot.result = Result.DEVICE_ERROR  # unless the write says otherwise
-                try:
-                    await self._run(self._command(slot, decision.writes))
-                except TransportError:
-                    await self._guard(slot, slot.shm.report(decision.seq, Result.DEVICE_ERROR, Quality.COMM_LOST))
-                    raise
+                await self._run(self._command(slot, decision.writes))  # a bus error: counted there, not raised
             else:
                 slot.result = slot.tracker.standing_result()  # the device has every value from us already
             quality = Quality.GOOD if online else Quality.COMM_LOST
@@ -220,13 +186,12 @@ class Outputs:
             except Exception as exc:  # the next steps must run whatever this one did
                 confirmed = False
                 self._log.error("safe values not written", segment=slot.segment.name, error=repr(exc))
-        if self._halt is not None:
-            try:
-                async with asyncio.timeout(step_timeout):
-                    await self._halt(reason)
-            except Exception as exc:  # reported; the caller goes on (closes the driver, restarts the task)
-                confirmed = False
-                self._log.error("halt not confirmed", error=repr(exc))
+        try:
+            async with asyncio.timeout(step_timeout):
+                await self._halt(reason)
+        except Exception as exc:  # reported; the caller goes on (closes the driver, restarts the task)
+            confirmed = False
+            self._log.error("halt not confirmed", error=repr(exc))
         await self.show_held_all()
         return confirmed
 
@@ -245,8 +210,7 @@ class Outputs:
                 return
             slot.safe_pending = None
         finally:
-            if self._halt is not None:
-                await self._halt(f"{slot.segment.name}: {reason}")
+            await self._halt(f"{slot.segment.name}: {reason}")
 
     async def write(self, slot: Slot, values: Mapping[str, Value], *, atomic: bool = False, command: bool = True,
                     safe: bool = False) -> Result:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gatewayd.codecs.modbus import RegisterImage, decoder
-from gatewayd.model import Device, Direction, Quality, Result, Segment, Value
+from gatewayd.model import Device, Direction, Quality, Result, Segment
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
@@ -51,16 +49,13 @@ class Slot:
     result: Result = Result.NONE
     written: bool = False  # the sidecar was written (with a fresh heartbeat) during the current cycle
     safe_pending: str | None = None  # why a safe stop is due that the device has not taken yet
-    decoders: tuple[tuple[str, Callable[[RegisterImage], Value]], ...] = ()
     counters: SegmentStats = field(default_factory=SegmentStats)  # kept across reopens of the segment
 
     @classmethod
     def of(cls, segment: Segment) -> Slot:
-        """A slot for a segment: a command tracker for to_device, prepared decoders for to_ros."""
-        if segment.direction is Direction.TO_DEVICE:
-            return cls(segment=segment, layout=layout_of(segment), tracker=CommandTracker(segment))
-        decoders = tuple((f.name, decoder(f)) for f in segment.fields)
-        return cls(segment=segment, layout=layout_of(segment), decoders=decoders)
+        """A slot for a segment, with a command tracker for to_device."""
+        tracker = CommandTracker(segment) if segment.direction is Direction.TO_DEVICE else None
+        return cls(segment=segment, layout=layout_of(segment), tracker=tracker)
 
 
 def _segment_status(slot: Slot) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from gatewayd.model import Config, Direction, Quality
 from gatewayd.runtime.commands import CommandTracker
 from gatewayd.runtime.device import DeviceTask
 from gatewayd.runtime.link import BusLink
+from gatewayd.runtime.registers import RegisterBus
 from gatewayd.shm.client import unlink
 from gatewayd.shm.layout import layout_of
 from gatewayd.shm.segment import Segment
@@ -120,7 +121,7 @@ async def _shm_steps(config: Config, image: dict[Any, int], polls: int, out: dic
 async def _cycle(config: Config, polls: int, out: dict[str, float]) -> None:
     device = config.devices[0]
     bus = config.bus(device.bus)
-    link = BusLink(bus, drivers.create(bus))
+    link = BusLink(bus, RegisterBus(bus, drivers.create(bus)))
     task = DeviceTask(device, link, config.gateway.shm, bus.timeout)  # as gatewayd.runtime.gateway builds it
     task.open_segments()
     try:
