@@ -128,7 +128,8 @@ class LoopbackBus:
         return {"opens": self.opens}
 
 
-def _config(tag: str, *, deadman: float | None = None, on_range: OnRange = OnRange.CLAMP) -> Config:
+def _config(tag: str, *, deadman: float | None = None, on_range: OnRange = OnRange.CLAMP,
+            backoff: tuple[float, float] = (0.05, 0.1)) -> Config:
     state = Segment(f"{tag}_state", Direction.TO_ROS, (
         Field("speed", REAL, point=Point("speed")),
         Field("ticks", Scalar(Prim.UDINT), point=Point("ticks")),
@@ -137,7 +138,7 @@ def _config(tag: str, *, deadman: float | None = None, on_range: OnRange = OnRan
         Field("setpoint", REAL, point=Point("setpoint"), minimum=-2.0, maximum=2.0, on_range=on_range, safe=0.0),
     ), deadman=deadman)
     device = Device("motor", "loop", 1, 0.05, (state, cmd), protocol=DeviceProtocol("loopback"), timeout=0.2)
-    bus = SerialBus("loop", "/dev/null", backoff_min=0.05, backoff_max=0.1)
+    bus = SerialBus("loop", "/dev/null", backoff_min=backoff[0], backoff_max=backoff[1])
     return Config(Path("test.yaml"), GatewaySettings(), (bus,), (device,))
 
 
@@ -229,6 +230,36 @@ async def test_silence_goes_comm_lost_after_three_misses_and_comes_back(rig: Any
     assert gateway.status()["devices"]["motor"]["timeouts"] >= 3
     bus.silent = False
     await _until(lambda: _quality(config) is Quality.GOOD)
+
+
+async def test_a_second_miss_backs_the_device_off_until_it_is_heard(rig: Any) -> None:
+    """From the second miss in a row a device is backed off on its own (as a Modbus unit is): no cycle reaches
+    its driver, which costs a shared bus nothing, while the grid's slots pass. Heard in between (an event-driven
+    publish), it is polled and commanded again at once instead of waiting the backoff out."""
+    gateway, bus, config = await rig(backoff=(30.0, 30.0))
+    await _until(lambda: _quality(config) is Quality.GOOD)
+    driver = bus.devices[0]
+    original = driver.cycle
+    calls: list[float] = []
+
+    async def counted() -> None:
+        calls.append(time.monotonic())
+        await original()
+
+    driver.cycle = counted  # type: ignore[method-assign]
+    bus.silent = True
+    await _until(lambda: gateway.status()["devices"]["motor"]["timeouts"] >= 2)
+    reached = len(calls)
+    polls = gateway.status()["devices"]["motor"]["polls"]
+    await _until(lambda: gateway.status()["devices"]["motor"]["polls"] >= polls + 5)  # five slots skipped
+    assert len(calls) == reached
+    assert gateway.status()["devices"]["motor"]["state"] == "GOOD"  # two misses only age the data
+    bus.silent = False
+    assert driver.sink is not None
+    driver.sink.publish({"speed": 0.0})  # heard, between two polls
+    _command(config, 1.25)
+    await _until(lambda: len(calls) > reached, timeout=2.0)  # well before the 30 s backoff
+    await _until(lambda: _state(config)[0]["speed"] == pytest.approx(1.25), timeout=2.0)
 
 
 async def test_a_sample_that_outlives_stale_after_turns_stale(rig: Any) -> None:
