@@ -466,16 +466,20 @@ def test_struct_packing_is_big_endian_like_struct() -> None:
     assert b"".join(w.to_bytes(2, "big") for w in words) == struct.pack(">d", math.pi)
 
 
-def test_prepared_decoder_matches_decode_for_every_field_of_the_demo_map() -> None:
-    """`decoder(field)` (the runtime's per-poll path) reads exactly what `decode` reads."""
+@pytest.mark.parametrize("path", ["etc/gatewayd.yaml", "tests/maps/good/structs.yaml",
+                                  "tests/maps/good/issue_example.yaml"])
+def test_prepared_decoder_matches_decode_for_every_field_of_these_maps(path: str) -> None:
+    """`decoder(field)` (the runtime's per-poll path, compiled once: arrays, structs, strings and times
+    included) reads exactly what `decode` reads."""
     import random
 
     from gatewayd.codecs.modbus import decoder
     from gatewayd.config import load
 
     rng = random.Random(7)
-    config = load("etc/gatewayd.yaml")
+    config = load(path)
     fields = [f for _, s in config.segments() for f in s.fields if f.source is not None]
+    assert fields
     for _ in range(50):
         image = {(t, a): rng.randrange(0, 2 if t.is_bits else 65536) for t in Table for a in range(0, 200)}
         for f in fields:
@@ -502,3 +506,22 @@ def test_prepared_decoder_matches_decode_for_every_encoding_and_order(data: st.D
     coil = Field("c", Scalar(Prim.BOOL), source=Register(Table.COIL, 0, Encoding.BIT))
     bit = data.draw(st.integers(0, 1))
     assert decoder(coil)({(Table.COIL, 0): bit}) == decode(coil, {(Table.COIL, 0): bit})
+
+
+@given(st.data())
+def test_prepared_decoder_matches_decode_for_arrays_and_register_bits(data: st.DataObject) -> None:
+    """Arrays compiled element by element, and a BOOL on one bit of a register, agree with `decode`."""
+    from gatewayd.codecs.modbus import decoder
+
+    words = data.draw(st.lists(st.integers(0, 0xFFFF), min_size=16, max_size=16))
+    image = {(Table.HOLDING, i): w for i, w in enumerate(words)}
+    enc = data.draw(st.sampled_from([Encoding.INT16, Encoding.UINT16, Encoding.INT32, Encoding.FLOAT32]))
+    prim = data.draw(st.sampled_from([Prim.INT, Prim.DINT, Prim.REAL, Prim.LREAL, Prim.BOOL]))
+    scale = data.draw(st.sampled_from([1.0, 0.1, 2.0]))
+    count = data.draw(st.integers(1, 4))
+    array = Field("a", Array(Scalar(prim), 0, count - 1), source=Register(Table.HOLDING, 0, enc), scale=scale)
+    assert repr(decoder(array)(image)) == repr(decode(array, image))
+    bit = data.draw(st.integers(0, 15))
+    offset = data.draw(st.sampled_from([0.0, 1.0]))
+    flag = Field("f", Scalar(Prim.BOOL), source=Register(Table.HOLDING, 9, Encoding.BIT, bit=bit), offset=offset)
+    assert decoder(flag)(image) == decode(flag, image)

@@ -219,17 +219,66 @@ def decode(field: Field, image: RegisterImage) -> Value:
 
 
 def decoder(field: Field) -> Callable[[RegisterImage], Value]:
-    """`decode` for one field, prepared once: the runtime calls it every poll, so scalars skip the type walk."""
-    reg, ctype = field.source, field.type
-    if reg is None:
+    """`decode` for one field, prepared once: the runtime calls it every poll, so the type walk, the register
+    arithmetic and the struct formats are done here, for arrays and structs element by element too."""
+    if field.source is None:
         raise ValueError(f"field {field.name!r} has no `from`")
-    if not isinstance(ctype, Scalar):
-        return lambda image: decode(field, image)
+    return _compile(field.type, field.source, field.scale, field.offset)
+
+
+Decoder = Callable[[RegisterImage], Value]
+
+
+def _compile(ctype: CType, reg: Register, scale: float, offset: float) -> Decoder:
+    """What `_decode(ctype, reg, scale, offset, image)` computes, as a closure over everything but the image."""
+    if isinstance(ctype, Scalar):
+        return _scalar_decoder(ctype.prim, reg, scale, offset)
+    if isinstance(ctype, Array):
+        step = type_span(ctype.element, reg)
+        parts = tuple(_compile(ctype.element, replace(reg, address=reg.address + i * step), scale, offset)
+                      for i in range(ctype.count))
+
+        def array(image: RegisterImage) -> Value:
+            return tuple([part(image) for part in parts])
+
+        return array
+    if isinstance(ctype, StructType):
+        members = tuple((m.name, _compile(m.type, member_register(m, reg), 1.0, 0.0)) for m in ctype.members)
+
+        def struct_(image: RegisterImage) -> Value:
+            return {name: part(image) for name, part in members}
+
+        return struct_
     keys = tuple((reg.table, reg.address + i) for i in range(type_span(ctype, reg)))
-    prim, scale, offset = ctype.prim, field.scale, field.offset
+    if isinstance(ctype, Time):
+        half = replace(reg, encoding=Encoding.UINT32)
+
+        def time_(image: RegisterImage) -> Value:
+            words = [image[k] for k in keys]
+            return (int(unpack_raw(half, words[:2])), int(unpack_raw(half, words[2:])))
+
+        return time_
+    length = ctype.length
+
+    def text(image: RegisterImage) -> Value:
+        return string_of([image[k] for k in keys], reg)[:length]
+
+    return text
+
+
+def _scalar_decoder(prim: Prim, reg: Register, scale: float, offset: float) -> Decoder:
+    keys = tuple((reg.table, reg.address + i) for i in range(type_span(Scalar(prim), reg)))
     fast = _numeric_fast_path(reg, prim, scale, offset, keys)
     if fast is not None:
         return fast
+    if (reg.encoding is Encoding.BIT and prim is Prim.BOOL and reg.bit is not None and not reg.table.is_bits
+            and scale == 1 and offset == 0):
+        key, bit = keys[0], reg.bit
+
+        def register_bit(image: RegisterImage) -> Value:
+            return (image[key] >> bit) & 1 != 0
+
+        return register_bit
 
     def scalar(image: RegisterImage) -> Value:
         return to_prim(prim, unpack_raw(reg, [image[k] for k in keys]), scale, offset)

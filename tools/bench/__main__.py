@@ -23,6 +23,7 @@ from tools.bench.common import Figure, Stat, machine
 BENCHMARKS = {
     "overhead": "tools.bench.overhead",
     "breakdown": "tools.bench.breakdown",
+    "decode": "tools.bench.decode",
     "publish": "tools.bench.publish",
     "rss": "tools.bench.rss",
     "rtu": "tools.bench.rtu",
