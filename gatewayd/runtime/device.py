@@ -295,7 +295,7 @@ class DeviceTask:
         await self._segments.touch(self.state)
         self.stats.polls += 1
         self.last_beat = time.monotonic()
-        self.stats.latency_ms = (self.last_beat - start) * 1000
+        self.stats.observe_latency((self.last_beat - start) * 1000)
 
     async def _ensure_started(self) -> bool:
         now = time.monotonic()

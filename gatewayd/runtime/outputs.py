@@ -133,6 +133,7 @@ class Outputs:
             assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
             if decision.fired:
+                self._stats.deadman_firings += 1
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
                 if online:
                     await self._run(self.safe_stop(slot, "deadman fired"))

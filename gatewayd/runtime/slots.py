@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +15,10 @@ from gatewayd.shm.segment import SegmentStats
 # Consecutive misses (unanswered or corrupt replies, bad frames) before a device counts as lost, for every
 # device task: a lone miss only ages the data (STALE after stale_after); line noise does not toggle outputs.
 MISSES_FOR_COMM_LOST = 3
+
+
+# Upper bounds (ms) of the cycle-latency histogram buckets (the last bucket is everything above the last bound).
+LATENCY_BUCKETS_MS = (1.0, 2.5, 5.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2500.0)
 
 
 @dataclass(slots=True)
@@ -31,6 +36,16 @@ class DeviceStats:
     latency_ms: float = 0.0
     period_ms: float = 0.0
     last_error: str | None = None
+    deadman_firings: int = 0
+    # Cycles by latency: one count per LATENCY_BUCKETS_MS bound and one above the last; their sum, in seconds.
+    latency_counts: list[int] = field(default_factory=lambda: [0] * (len(LATENCY_BUCKETS_MS) + 1))
+    latency_sum_s: float = 0.0
+
+    def observe_latency(self, ms: float) -> None:
+        """One cycle's latency into the histogram (and `latency_ms`)."""
+        self.latency_ms = ms
+        self.latency_counts[bisect.bisect_left(LATENCY_BUCKETS_MS, ms)] += 1
+        self.latency_sum_s += ms / 1000
 
 
 @dataclass(slots=True)
@@ -66,7 +81,8 @@ def _segment_status(slot: Slot) -> dict[str, Any]:
     }
     st = slot.counters
     entry.update(lock_recoveries=st.lock_recoveries, overposts_fixed=st.overposts_fixed,
-                 recreations=st.recreations, modes_restored=st.modes_restored, failures=slot.failures)
+                 recreations=st.recreations, modes_restored=st.modes_restored, failures=slot.failures,
+                 publishes=st.publishes)
     if slot.tracker is not None:
         entry.update(deadman=slot.tracker.deadman.value, writer_seq=slot.tracker.seq, last_result=slot.result.name)
     return entry
@@ -89,6 +105,9 @@ def status_of(device: Device, state: Quality, s: DeviceStats, slots: list[Slot],
         "clamped": s.clamped,
         "refused": s.refused,
         "reconnects": reconnects,
+        "deadman_firings": s.deadman_firings,
+        "latency_histogram": {"le_ms": list(LATENCY_BUCKETS_MS), "counts": list(s.latency_counts),
+                              "sum_s": round(s.latency_sum_s, 6)},
         "last_error": s.last_error,
         "segments": {slot.segment.name: _segment_status(slot) for slot in slots},
     }

@@ -47,6 +47,7 @@ class SegmentStats:
     recreations: int = 0
     lock_waits: int = 0
     modes_restored: int = 0
+    publishes: int = 0  # to_ros samples written
 
 
 @dataclass(slots=True)
@@ -216,6 +217,7 @@ class Segment:
             self._data = data
             self._quality = quality
             self._seq += 1
+            self._stats.publishes += 1
             self._update_mono = now = time.monotonic_ns()
             self._update_wall = time.time_ns() if stamp_ns is None else stamp_ns
             self._write_daemon(now, h.meta_fd)
@@ -320,6 +322,7 @@ class Segment:
         self._data = data
         self._quality = quality
         self._advance(stamp_ns)
+        self._stats.publishes += 1
         self._write_daemon()
 
     def _read_locked(self) -> Snapshot | None:
