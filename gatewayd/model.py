@@ -655,6 +655,21 @@ class ZenohSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class MetricsSettings:
+    """The map's `metrics:` section: the address of the Prometheus endpoint (off unless present). `host` is an
+    IP address in its normal form (IPv6 without brackets); loopback by default, where only this machine reaches
+    it."""
+
+    host: str = "127.0.0.1"
+    port: int = 9102
+
+    @property
+    def listen(self) -> str:
+        """HOST:PORT as the map writes it (an IPv6 host in brackets)."""
+        return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """A whole, validated device map."""
 
@@ -664,6 +679,7 @@ class Config:
     devices: tuple[Device, ...]
     types: tuple[StructType, ...] = ()
     zenoh: ZenohSettings | None = None
+    metrics: MetricsSettings | None = None
 
     def bus(self, name: str) -> Bus:
         for b in self.buses:

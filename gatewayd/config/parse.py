@@ -1,5 +1,5 @@
-"""The whole map — gateway settings, buses, devices (explicit or from profiles) and their segments — into one
-validated Config."""
+"""The whole map — gateway settings, buses, devices (explicit or from profiles) and their segments, the zenoh and
+metrics sections — into one validated Config."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from gatewayd.config.buses import BUS_KINDS, MODBUS_TCP_KEYS, parse_buses
 from gatewayd.config.checks import Sites, check_all, check_bus_load, check_topics
 from gatewayd.config.devices import parse_device
 from gatewayd.config.expand import Profiles
+from gatewayd.config.metrics import parse_metrics
 from gatewayd.config.names import check_name
 from gatewayd.config.profiles import ProfileLibrary
 from gatewayd.config.protocol_devices import Context, bus_kind_of, parse_protocol_device
@@ -31,7 +32,7 @@ from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, 
 
 __all__ = ["BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS", "parse_map"]
 
-TOP_KEYS = ("gateway", "types", "buses", "devices", "zenoh")
+TOP_KEYS = ("gateway", "types", "buses", "devices", "zenoh", "metrics")
 EXTENSION_PREFIX = "x-"  # top-level keys the parser ignores: a place for YAML anchors (`x-defaults: &d`)
 GATEWAY_KEYS = ("shm", "control_socket")
 SHM_KEYS = ("mode", "group", "lock_timeout")
@@ -66,12 +67,13 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     devices = _devices(report, devices_node, structs, sites, profiles, context)
     types = structs.all()
     zenoh = parse_zenoh(report, top)
+    metrics = parse_metrics(report, top)
     check_all(report, sites, structs)
     check_topics(report, sites, devices)
     check_bus_load(report, buses.buses, buses.nodes, devices)
     if report.has_errors:
         return None, report.in_file_order()
-    return Config(Path(file), gateway, buses.buses, devices, types, zenoh), report.in_file_order()
+    return Config(Path(file), gateway, buses.buses, devices, types, zenoh, metrics), report.in_file_order()
 
 
 def _gateway(report: Report, top: MapNode) -> GatewaySettings:

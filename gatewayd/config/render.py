@@ -74,6 +74,8 @@ def render_map(config: Config) -> str:
     data["devices"] = {d.name: _device(d) for d in config.devices}
     if config.zenoh is not None:
         data["zenoh"] = _zenoh(config.zenoh)
+    if config.metrics is not None:
+        data["metrics"] = {"listen": config.metrics.listen}
     body = yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=10_000, allow_unicode=True)
     return HEADER + body
 
