@@ -479,8 +479,10 @@ async def test_broadcast_command_reaches_every_module_on_the_line(tmp_path: Path
     """A unit-0 device's command is one broadcast frame: both modules switch DO7, no reply is awaited."""
     async with Rig(tmp_path, BROADCAST_MAP, link=line.link) as rig:
         segment = f"t{rig.sfx}_all_cmd"
-        await until(lambda: rig.dump("all_modules")["segments"][segment]["quality"] == "GOOD", what="line up")
+        # A broadcast address never answers: nothing but a write sent proves the line (no GOOD before one).
+        await until(lambda: rig.dump("all_modules")["segments"][segment]["quality"] == "NOT_YET", what="line up")
         assert await ctl_write(rig, segment, "lamp=true") == 0
         await until(lambda: line.io.outputs & 0x80 and line.zones.outputs & 0x80, 3.0, "DO7 on both modules")
+        await until(lambda: rig.dump("all_modules")["segments"][segment]["quality"] == "GOOD", what="sent: GOOD")
         traffic = (await rig.status())["buses"]["rs485"]["traffic"]
         assert traffic["broadcasts"] >= 1 and traffic["timeouts"] == {}

@@ -339,3 +339,70 @@ async def test_the_observer_sees_every_update_and_quality_change(rig: Any) -> No
     good = [(seq, data) for _, seq, q, data in seen if q is Quality.GOOD]
     assert [seq for seq, _ in good] == sorted(seq for seq, _ in good)
     assert layout_of(state).unpack(good[-1][1]) == _state(config)[0]
+
+
+async def _chatter(driver: Loopback, stop: asyncio.Event) -> None:
+    """Event-driven samples between polls (as a drive's TPDOs arrive), bounded: the device is heard throughout."""
+    for _ in range(2000):
+        if stop.is_set():
+            return
+        if driver.sink is not None:
+            driver.sink.publish({"speed": driver.setpoint})
+        await asyncio.sleep(0.01)
+
+
+async def test_a_deadman_that_fires_while_exchanges_miss_stops_the_device_at_the_next_look_that_reaches_it(
+    rig: Any,
+) -> None:
+    """Every polled exchange times out but the device keeps talking by itself (never COMM_LOST), so every look
+    is offline when the deadman fires: the stop it owes is kept and goes out (safe value, halt) at the first
+    look that reaches the device, instead of being lost."""
+    gateway, bus, config = await rig(deadman=0.2)
+    await _until(lambda: _quality(config) is Quality.GOOD)
+    _command(config, 1.0)
+    await _until(lambda: _state(config)[0]["speed"] == pytest.approx(1.0))
+    driver = bus.devices[0]
+    original = driver.cycle
+    stop = asyncio.Event()
+    chatter = asyncio.create_task(_chatter(driver, stop))
+    try:
+        bus.silent = True  # polls time out; the chatter keeps the device heard
+        cmd = config.devices[0].segments[1].name
+        await _until(lambda: gateway.status()["devices"]["motor"]["segments"][cmd]["deadman"] == "fired")
+        assert driver.halts == [] and driver.setpoint == 1.0  # unreachable by the looks so far
+        assert gateway.status()["devices"]["motor"]["state"] == "GOOD"
+        bus.silent = False
+        await _until(lambda: bool(driver.halts))
+        assert "deadman fired" in driver.halts[0]
+        assert driver.setpoint == 0.0 and driver.commands[-1][1] == {"setpoint": 0.0}
+    finally:
+        stop.set()
+        await chatter
+        driver.cycle = original  # type: ignore[method-assign]
+
+
+async def test_a_device_its_driver_reports_lost_is_restored_when_heard_again_not_while_silent(rig: Any) -> None:
+    """COMM_LOST from the driver (a heartbeat lost) while it stays started: nothing is restored into the silence;
+    once the device is heard again, the safe value then the standing command are written."""
+    gateway, bus, config = await rig()
+    await _until(lambda: _quality(config) is Quality.GOOD)
+    _command(config, 1.5)
+    driver = bus.devices[0]
+    await _until(lambda: driver.setpoint == 1.5)
+    original = driver.cycle
+
+    async def quiet() -> None:  # the cycle succeeds but the device says nothing
+        return
+
+    driver.cycle = quiet  # type: ignore[method-assign]
+    assert driver.sink is not None
+    driver.sink.lost(Quality.COMM_LOST, "heartbeat lost")
+    await _until(lambda: _quality(config) is Quality.COMM_LOST)
+    during = len(driver.commands)
+    polls = gateway.status()["devices"]["motor"]["polls"]
+    await _until(lambda: gateway.status()["devices"]["motor"]["polls"] >= polls + 5)  # five cycles of silence
+    assert len(driver.commands) == during  # nothing restored into it
+    driver.cycle = original  # type: ignore[method-assign]
+    await _until(lambda: _quality(config) is Quality.GOOD)
+    await _until(lambda: len(driver.commands) >= during + 2)
+    assert [c[1] for c in driver.commands[during:during + 2]] == [{"setpoint": 0.0}, {"setpoint": 1.5}]

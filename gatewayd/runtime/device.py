@@ -90,6 +90,9 @@ class DeviceTask:
         self._backoff = Backoff(link.bus.backoff_min, link.bus.backoff_max)
         self._retry_at = 0.0
         self._misses = 0  # consecutive timeouts / corrupt replies
+        self._cycling = False  # inside cycle(): a device heard ends its misses only if nothing else missed
+        self._heard_in_cycle = False
+        self._missed_in_cycle = False
         self._flushing: set[int] = set()
         self._background: set[asyncio.Task[None]] = set()
         self._pack_failed: set[int] = set()
@@ -102,7 +105,7 @@ class DeviceTask:
         self._lose = self._segments.lose
         self._grid = Grid(device.poll, self.stats, scheduler, align=not arbitrated(link.bus))
         self._outputs = Outputs(self._slots, self.stats, DriverWire(lambda: self._driver), self._guard, self._log,
-                                run=self._exchange_quietly, halt=self._halt)
+                                run=self._exchange, halt=self._halt)
 
     @property
     def slots(self) -> tuple[Slot, ...]:
@@ -164,15 +167,23 @@ class DeviceTask:
         self._heard()
 
     def _heard(self) -> None:
-        if self._misses:
-            self._misses = 0
-            self._backoff.reset()
-            if self._started:  # a miss backoff ends with the device heard (an event-driven one between polls)
-                self._retry_at = 0.0
+        """The device answered: GOOD now; its misses end now between cycles (an event-driven device), or at the
+        end of a cycle in which nothing else missed (a unit that answers reads but not writes keeps missing)."""
         if self.state is not Quality.GOOD:
             if self.state is not Quality.NOT_YET:
                 self._log.info("device recovered", was=self.state.name)
             self.state = Quality.GOOD
+        if self._cycling:
+            self._heard_in_cycle = True
+        else:
+            self._clear_misses()
+
+    def _clear_misses(self) -> None:
+        if self._misses:
+            self._misses = 0
+            self._backoff.reset()
+            if self._started:  # a miss backoff ends with the device heard
+                self._retry_at = 0.0
 
     def _emit(self, index: int, stamp_ns: int, now: float) -> None:
         slot = self._slots[index]
@@ -205,8 +216,11 @@ class DeviceTask:
             try:
                 slot = self._slots[index]
                 if slot.shm is not None:
-                    await self._guard(slot, slot.shm.publish(slot.layout.pack(self._values[index]), Quality.GOOD,
-                                                              stamp_ns))
+                    try:
+                        data = slot.layout.pack(self._values[index])
+                    except PACK_ERRORS:  # logged and counted by the publish that stored these values
+                        return
+                    await self._guard(slot, slot.shm.publish(data, Quality.GOOD, stamp_ns))
             finally:
                 self._flushing.discard(index)
 
@@ -272,30 +286,41 @@ class DeviceTask:
         self._last_start = start
         await self._segments.maintain()
         self.deadline = deadline if deadline is not None else start + self.device.poll
+        self._cycling, self._heard_in_cycle, self._missed_in_cycle = True, False, False
+        try:
+            await self._cycle(start)
+        finally:
+            self._cycling = False
+        if self._heard_in_cycle and not self._missed_in_cycle:
+            self._clear_misses()
+        await self._segments.touch(self.state)
+        self.stats.polls += 1
+        self.last_beat = time.monotonic()
+        self.stats.observe_latency((self.last_beat - start) * 1000)
+
+    async def _cycle(self, start: float) -> None:
         if not self._started:
             online = await self._ensure_started()
         elif start < self._retry_at:
-            # Backed off after a second miss in a row: skip this slot. Before COMM_LOST that is not an error:
-            # the data ages (STALE if it lasts) and the commands wait for the next look.
-            if self._misses < MISSES_FOR_COMM_LOST and self.state is Quality.GOOD:
-                self.stats.polls += 1
-                await self._segments.touch(self.state)
-                self.last_beat = time.monotonic()
-                return
+            # Backed off after a second miss in a row: nothing goes to the device in this slot. Before COMM_LOST
+            # that is not an error: the data ages (STALE if it lasts). The commands are looked at offline, so
+            # the deadman keeps time (a stop it owes goes out at the next look that reaches the device).
             online = False
         elif self._in_place:  # a connection dropped since the last poll is re-made now, before anything is sent
             online = await self._exchange(self.link.ensure())
         else:
             online = True
-        if online and self._restore:
+        # Restored before the cycle's reads, so that a read right after shows what the restore did (an I/O
+        # module's "watchdog expired" bit clears; set again later, it asks for the next restore). A request/
+        # response master's first exchange after a loss is the restore itself; a device its driver reports lost
+        # is restored once it is heard again, not while it is silent: after the cycle that heard it.
+        if online and self._restore and (self._in_place or self.state is not Quality.COMM_LOST):
             online = await self._exchange(self._restore_outputs())
         if online:
             online = await self._exchange(self._driver_cycle())
+        if online and self._restore and not self._in_place and self.state is Quality.GOOD:
+            online = await self._exchange(self._restore_outputs())
         await self._outputs.look(online=online and self._started and self.state is not Quality.COMM_LOST)
-        await self._segments.touch(self.state)
-        self.stats.polls += 1
-        self.last_beat = time.monotonic()
-        self.stats.observe_latency((self.last_beat - start) * 1000)
 
     async def _ensure_started(self) -> bool:
         now = time.monotonic()
@@ -344,6 +369,7 @@ class DeviceTask:
             self.stats.errors += 1
             self._misses += 1
             self.stats.last_error = str(exc) or "timed out"
+            self._missed_in_cycle = True
             if self._misses > 1:  # a lone miss is retried at the next poll; from the second on, back off
                 self._retry_at = time.monotonic() + self._backoff.next_delay()
             if self._misses >= MISSES_FOR_COMM_LOST or self.state is not Quality.GOOD:
@@ -361,9 +387,6 @@ class DeviceTask:
             self.stats.device_errors += 1
             await self._failed(Quality.DEVICE_ERROR, str(exc))
         return True
-
-    async def _exchange_quietly(self, work: Awaitable[None]) -> None:
-        await self._exchange(work)
 
     async def _drop(self, reason: str) -> None:
         """The device's transport failed: COMM_LOST; a connection that reconnects in place is dropped and re-made
@@ -446,7 +469,8 @@ class DeviceTask:
 
     async def release(self, names: set[str]) -> None:
         """Safe values for these command segments, which a reload drops."""
-        await self._outputs.stop_all("dropped by a reload", self._timeout * 2, names)
+        if not await self._outputs.stop_all("dropped by a reload", self._timeout * 2, names):
+            self._log.error("SAFE VALUES NOT WRITTEN for segments the new map drops", segments=sorted(names))
 
     def close_segments(self) -> None:
         """Close (never unlink) segments without touching the device (a reload replaces us)."""

@@ -29,7 +29,9 @@ from gatewayd.types import SampleDriver
 LOG_EVERY = 5.0  # seconds between two log lines of one repeating command problem
 
 Guard = Callable[[Slot, Awaitable[Any]], Awaitable[Any]]
-Run = Callable[[Awaitable[None]], Awaitable[None]]  # how the task runs an exchange (its error handling)
+# How the task runs an exchange (its error handling): False when the device was not reached, and nothing more
+# should go to it in this look.
+Run = Callable[[Awaitable[None]], Awaitable[bool]]
 Halt = Callable[[str], Awaitable[None]]  # the protocol's stop beyond safe values (a drive's quick stop)
 
 
@@ -114,29 +116,40 @@ class Outputs:
             await self._guard(slot, shm.hold(tracker.holding_safe))
 
     async def look(self, *, online: bool) -> None:
-        """Look at every command segment; write what the rules ask for when `online`, else only keep time."""
+        """Look at every command segment; write what the rules ask for when `online`, else only keep time.
+
+        A safe stop that is due (the deadman fired, the segment was lost, or the device has not taken it yet) is
+        kept in `slot.safe_pending` and tried at every online look until the device takes it, offline looks
+        included: a deadman that fires while the device is unreachable still stops it when it answers. A real
+        advance of the writer sequence (a live writer's newer command) supersedes a stop not yet delivered.
+        Once an exchange fails, the rest of the look is offline: a dead device costs one timeout per look."""
         now = time.monotonic()
         for slot in self._slots:
             if slot.tracker is None:
                 continue
-            if online and slot.safe_pending:  # a safe stop the device did not take yet: again, before anything
-                await self._run(self.safe_stop(slot, slot.safe_pending))
             snap = await self._guard(slot, slot.shm.read()) if slot.shm is not None else None
             if snap is None:
                 # Offline too: nothing commanded through a segment no writer can reach may be replayed later.
                 if slot.tracker.segment_lost():
                     self._log.error("command segment unavailable: safe values written", segment=slot.segment.name,
                                     error=slot.error, online=online)
-                    if online:
-                        await self._run(self.safe_stop(slot, "command segment unavailable"))
+                    slot.safe_pending = "command segment unavailable"
+                if online and slot.safe_pending:
+                    online = await self._run(self.safe_stop(slot, slot.safe_pending))
                 continue
             assert slot.shm is not None  # a snapshot came from it
             decision = slot.tracker.observe(slot.layout.unpack(snap.data), snap.writer_seq, now)
             if decision.fired:
                 self._stats.deadman_firings += 1
                 self._log.warning("deadman fired", segment=slot.segment.name, seq=decision.seq, online=online)
-                if online:
-                    await self._run(self.safe_stop(slot, "deadman fired"))
+                slot.safe_pending = "deadman fired"
+            elif decision.seq_advanced and slot.safe_pending:
+                self._log.info("safe stop superseded by a newer command", segment=slot.segment.name,
+                               reason=slot.safe_pending, seq=decision.seq)
+                slot.safe_pending = None
+            if online and slot.safe_pending:  # before anything else the writer asks for
+                online = await self._run(self.safe_stop(slot, slot.safe_pending))
+            if decision.fired:
                 await self._show_held(slot)
                 continue  # the writer's last result stands: safe values are not its command
             if not decision.writes and not decision.seq_advanced:
@@ -150,7 +163,7 @@ class Outputs:
                 slot.result = Result.DEVICE_ERROR
             elif decision.writes:
                 slot.result = Result.DEVICE_ERROR  # unless the write says otherwise
-                await self._run(self._command(slot, decision.writes))  # a bus error: counted there, not raised
+                online = await self._run(self._command(slot, decision.writes))  # a bus error: counted there
             else:
                 slot.result = slot.tracker.standing_result()  # the device has every value from us already
             quality = Quality.GOOD if online else Quality.COMM_LOST

@@ -106,14 +106,14 @@ class RegisterDevice:
         self._sink = sink
 
     async def cycle(self) -> None:
-        """The read plan, then every to_ros segment decoded and published whole; a device with nothing to read
-        counts as heard when its cycle ran (its commands say more)."""
+        """The read plan, then every to_ros segment decoded and published whole. A device with nothing to read
+        (a command-only module, a broadcast address) is heard only through its acknowledged writes: a cycle
+        without traffic proves nothing."""
         sink = self._sink
         assert sink is not None
-        image = await self._read(self._plan) if self._plan else {}
-        if not self._to_ros:
-            sink.publish({})
+        if not self._plan:
             return
+        image = await self._read(self._plan)
         for name, decoders, restorers in self._to_ros:
             try:
                 values = {field: dec(image) for field, dec in decoders}
@@ -154,6 +154,8 @@ class RegisterDevice:
                 return Result.REFUSED
             words.update(encoded.words)
         await self._write(plan_writes(words, write_fc=self.device.write_fc))
+        if self._sink is not None:
+            self._sink.publish({})  # acknowledged (a broadcast: sent): the device is heard
         return Result.APPLIED
 
     async def _write(self, batch: Sequence[WriteRequest]) -> None:
