@@ -291,7 +291,59 @@ def test_gatewayctl_profiles_lists_files_parameters_segments_and_shadowing(
         "    parameters: watchdog_ms UINT = 500 ms, deadman DURATION = 500ms\n"
         "    segments: io_state (to_ros), io_cmd (to_device)\n"
     ) in out
-    assert out.endswith(f"{len(SHIPPED)} profile(s) from shadow/profiles.d/, gatewayd/profiles/\n")
+    assert f"\n{len(SHIPPED)} profile(s) from shadow/profiles.d/, gatewayd/profiles/\n" in out
+
+
+def test_gatewayctl_profiles_lists_every_built_in_kind_with_its_keys_and_segments(
+    capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The BMS protocols, the CiA 402 drives and DBC devices are listed the way the YAML profiles are: how a map
+    selects them, every key their parser accepts, and the segments a device of that kind gets."""
+    from gatewayd.config import can_dbc, can_devices, serial_devices
+    from gatewayd.config.builtins import KINDS
+
+    # Every kind the parsers accept is listed, and nothing else.
+    assert {k.name for k in KINDS} == {*serial_devices.PROTOCOLS, *can_devices.PROFILES, "dbc"}
+    assert main(["profiles", str(MAPS / "shadow" / "shadow.yaml")]) == 0
+    out = capsys.readouterr().out
+    listed = out[out.index("Built-in device kinds"):]
+    assert listed.endswith(f"{len(KINDS)} built-in kind(s)\n")
+    for kind in KINDS:
+        start = listed.index(f"\n{kind.name}  {kind.selector}, on a {kind.bus_kind} bus  ({kind.doc})\n")
+        lines = listed[start + 1:].splitlines()
+        at = next(i for i, line in enumerate(lines) if line.startswith("    keys: "))
+        text = [lines[at].removeprefix("    keys: ")]
+        for line in lines[at + 1:]:
+            if not line.startswith("      "):  # the wrapped key list ends at the next 4-space line
+                break
+            text.append(line)
+        assert " ".join(text).replace(",", " ").split() == list(kind.keys)
+    assert set(KINDS[0].keys) == set(serial_devices.BMS_KEYS) and set(KINDS[5].keys) == set(can_dbc.DEVICE_KEYS)
+    bms = listed[listed.index("\njbd  "):listed.index("\ndaly  ")]
+    assert "      bms_state (to_ros, ROS sensor_msgs/BatteryState)\n" in bms
+    assert "cell_voltage ARRAY[0..3] OF REAL V" in " ".join(bms.split())  # the example's cells: 4
+    wheels = listed[listed.index("\ndiff_drive  "):listed.index("\ncia402_drive  ")]
+    for line in ("wheel_cmd (to_device, ROS geometry_msgs/Twist)", "wheel_ctl (to_device)",
+                 "wheel_state (to_ros, ROS sensor_msgs/JointState)"):
+        assert f"      {line}\n" in wheels
+    assert "segments: from the map's `segments:`" in listed[listed.index("\ndbc  "):]
+
+
+def test_validate_expand_shows_what_the_built_in_devices_generate(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A protocol device is written back as its keys; the segments they make follow the map as comments, each
+    with its fields, and the text still parses to the same Config (the comments are not read back)."""
+    monkeypatch.chdir(ROOT)
+    assert main(["validate", "--expand", "etc/gatewayd.yaml"]) == 0
+    out = capsys.readouterr().out
+    tail = out[out.index("# bms (protocol: jbd) generates these segments"):]
+    assert all(line.startswith("#") for line in tail.splitlines())
+    assert "#   bms_state (to_ros, ROS sensor_msgs/BatteryState)\n" in tail
+    assert "# wheels (profile: diff_drive) generates these segments" in tail
+    assert "#   wheel_state (to_ros, ROS sensor_msgs/JointState)\n" in tail
+    assert "conveyor" not in tail  # register devices are written out whole already
+    assert same(loads(out, "expanded.yaml"), load("etc/gatewayd.yaml"))
 
 
 def test_gatewayctl_profiles_shows_required_optional_and_broken(

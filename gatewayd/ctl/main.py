@@ -54,7 +54,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _expand(path: str, config: Config | None, problems: list[Problem]) -> int:
-    """The map with profiles expanded on stdout (pasteable YAML); problems on stderr."""
+    """The map with profiles expanded on stdout (pasteable YAML), then what the built-in device kinds generate
+    as comments; problems on stderr."""
+    from gatewayd.config.builtins import generated_comment
     from gatewayd.config.render import render_map
 
     for p in problems:
@@ -63,11 +65,16 @@ def _expand(path: str, config: Config | None, problems: list[Problem]) -> int:
         print(f"{path}: {sum(1 for p in problems if not p.warning)} error(s)", file=sys.stderr)
         return EX_CONFIG
     sys.stdout.write(render_map(config))
+    sys.stdout.write(generated_comment(config))
     return 0
 
 
 def cmd_profiles(args: argparse.Namespace) -> int:
-    """List the profiles a map can use: shipped ones and those in profiles.d/ next to the map."""
+    """List what a device entry can name: the YAML profiles (shipped, and those in profiles.d/ next to the map),
+    then the built-in kinds (BMS protocols, CiA 402 drives, DBC) with their keys and the segments they make."""
+    import textwrap
+
+    from gatewayd.config.builtins import KINDS, describe_segment, example_device
     from gatewayd.config.catalog import catalog
     from gatewayd.config.profiles import ProfileLibrary
 
@@ -86,6 +93,21 @@ def cmd_profiles(args: argparse.Namespace) -> int:
         for p in info.problems:
             print(f"    {p}")
     print(f"{len(found)} profile(s) from {library.searched()}")
+    print()
+    print("Built-in device kinds (named in a device entry like a profile):")
+    for kind in KINDS:
+        print(f"{kind.name}  {kind.selector}, on a {kind.bus_kind} bus  ({kind.doc})")
+        print(f"    {kind.description}")
+        print(textwrap.fill("keys: " + ", ".join(kind.keys), 110, initial_indent="    ", subsequent_indent="      "))
+        device = example_device(kind)
+        if device is None:
+            print(f"    segments: from {kind.segments_from}")
+            continue
+        print(f"    segments of `{kind.example}`:")
+        for segment in device.segments:
+            for line in describe_segment(segment, 100):
+                print(f"      {line}")
+    print(f"{len(KINDS)} built-in kind(s)")
     return 0
 
 
