@@ -352,6 +352,9 @@ async def test_device_values_arrive_on_ros_topics(plc: SimServer, system: Any, r
     assert ours["message"] == "GOOD" and ours["level"] == 0 and ours["hardware_id"] == "conveyor"
     # No command yet: the device holds the safe values gatewayd wrote at start, and the diagnostics say so.
     assert by_name[f"gatewayd/conveyor/r1cmd_{U}"]["message"] == "GOOD, the device holds the safe values"
+    values = {kv["key"]: kv["value"] for kv in by_name[f"gatewayd/conveyor/r1cmd_{U}"]["values"]}
+    assert values["age_s"] == "never written" and values["writer_seq"] == "0"
+    assert float({kv["key"]: kv["value"] for kv in ours["values"]}["age_s"]) >= 0
     assert node.proc.poll() is None, node.log()
 
 

@@ -235,6 +235,12 @@ def test_diagnostic_levels() -> None:
     status = diagnostic_status(cmd, refused, None, now)
     assert status["level"] == WARN and status["message"] == "GOOD, last command REFUSED"
     assert {"key": "result", "value": "REFUSED"} in status["values"]
+    never = dataclasses.replace(meta, direction=Direction.TO_DEVICE, writer_seq=0)
+    assert {"key": "age_s", "value": "never written"} in diagnostic_status(cmd, never, None, now)["values"]
+    written = dataclasses.replace(never, writer_seq=5)
+    assert {"key": "age_s", "value": "0.100"} in diagnostic_status(cmd, written, None, now)["values"]
+    no_sample = dataclasses.replace(meta, update_mono_ns=0)
+    assert {"key": "age_s", "value": "no sample yet"} in diagnostic_status(b, no_sample, None, now)["values"]
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -248,8 +248,12 @@ def diagnostic_status(
         if problem:
             level, text = ERROR, problem
         values += [("quality", meta.quality.name), ("seq", str(meta.seq)), ("daemon_pid", str(meta.daemon_pid))]
-        if meta.update_mono_ns:
+        if binding.direction is Direction.TO_DEVICE and not meta.writer_seq:
+            values.append(("age_s", "never written"))  # no writer has commanded through it yet
+        elif meta.update_mono_ns:
             values.append(("age_s", f"{(now_mono_ns - meta.update_mono_ns) / 1e9:.3f}"))
+        else:
+            values.append(("age_s", "no sample yet"))
         if binding.direction is Direction.TO_DEVICE:
             values += [
                 ("writer_seq", str(meta.writer_seq)),

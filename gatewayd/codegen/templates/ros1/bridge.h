@@ -112,11 +112,16 @@ class Channel {
     unsigned q = meta_.quality;
     s.values.push_back(kv("quality", quality_name(q)));
     s.values.push_back(kv("seq", meta_.seq));
-    s.values.push_back(kv("age_s", meta_.update_wall_ns ? wall_s() - static_cast<double>(meta_.update_wall_ns) / 1e9
-                                                         : -1.0));
+    bool command = meta_.direction == GATEWAYD_DIR_TO_DEVICE;
+    /* age_s: of the last sample (to_ros) or of the last command written (to_device); none yet is said so. */
+    uint64_t when = command ? (meta_.writer_seq ? meta_.writer_wall_ns : 0) : meta_.update_wall_ns;
+    if (when) {
+      s.values.push_back(kv("age_s", wall_s() - static_cast<double>(when) / 1e9));
+    } else {
+      s.values.push_back(kv("age_s", std::string(command ? "never written" : "no sample yet")));
+    }
     s.values.push_back(kv("daemon_pid", meta_.daemon_pid));
     s.values.push_back(kv("heartbeat_age_s", heartbeat_age));
-    bool command = meta_.direction == GATEWAYD_DIR_TO_DEVICE;
     if (command) {
       s.values.push_back(kv("writer_seq", meta_.writer_seq));
       s.values.push_back(kv("applied_seq", meta_.applied_seq));
