@@ -63,6 +63,23 @@ def test_the_issue_form_is_accepted_with_paths_relative_to_the_map(tmp_path: Pat
     assert keys["right_velocity"] == "right.velocity" and keys["left_fault_text"] == "left.fault_text"
     assert state.field("left_state").type == String(24)
     assert layout_of(state).size > 0
+    # JointState's names: constants of the segment, mapped before the positions and velocities.
+    assert [(f.name, f.constant) for f in state.fields if f.constant is not None] == [
+        ("left_joint", "left_wheel_joint"), ("right_joint", "right_wheel_joint")]
+    assert dict(state.ros.fields)["name[0]"] == "left_joint" and dict(state.ros.fields)["name[1]"] == "right_joint"
+
+
+def test_joint_names_from_the_map_reach_the_segment_and_survive_expand(tmp_path: Path) -> None:
+    """`joints:` names the wheels as the robot description does; `validate --expand` writes them back."""
+    from gatewayd.config import loads
+    from gatewayd.config.render import render_map
+
+    text = ISSUE.replace("    deadman: 200ms\n", "    deadman: 200ms\n    joints: {left: base_l_wheel, right: base_r_wheel}\n")
+    config = load(write(tmp_path, text))
+    state = config.device("wheels").segments[2]
+    assert (state.field("left_joint").constant, state.field("right_joint").constant) == ("base_l_wheel",
+                                                                                           "base_r_wheel")
+    assert loads(render_map(config), str(tmp_path / "expanded.yaml")).device("wheels") == config.device("wheels")
 
 
 def test_wheels_command_form_sdo_fields_and_single_drive(tmp_path: Path) -> None:

@@ -91,6 +91,37 @@ def logged(rig: Rig, event: str, **fields: Any) -> bool:
     return any(e.get("event") == event and all(e.get(k) == v for k, v in fields.items()) for e in rig.events())
 
 
+async def test_wheel_state_names_its_joints_for_ros(rig: Rig) -> None:
+    """The published wheel_state carries the joints' names (segment constants), so that the JointState a ROS
+    node makes of it has `name` filled: serialised to ROS 2 CDR with rosbags and read back."""
+    import numpy as np
+    from rosbags.typesys import Stores, get_typestore
+
+    from gatewayd.codegen.ros2 import binding
+    from gatewayd.ros.convert import to_message
+    from gatewayd.ros.mapping import resolve
+    from gatewayd.ros.msgdefs import ROS2
+    from gatewayd.shm import client
+    from gatewayd.shm.layout import layout_of
+
+    await booted(rig)
+    assert (value(rig, "left_joint"), value(rig, "right_joint")) == ("left_wheel_joint", "right_wheel_joint")
+    device = rig.config.device("wheels")
+    segment = device.segments[2]
+    reading = client.read(segment.name, layout_of(segment))
+    message = to_message(binding(device, segment, resolve(device, segment, "t_msgs", ROS2), "t_msgs"),
+                         layout_of(segment).unpack(reading.data), reading.meta.update_wall_ns)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    cdr = store.serialize_cdr(store.types["sensor_msgs/msg/JointState"](
+        header=store.types["std_msgs/msg/Header"](stamp=store.types["builtin_interfaces/msg/Time"](
+            **message["header"]["stamp"]), frame_id=""), name=message["name"], position=np.array(message["position"], dtype=np.float64),
+        velocity=np.array(message["velocity"], dtype=np.float64), effort=np.array([], dtype=np.float64)),
+        "sensor_msgs/msg/JointState")
+    back = store.deserialize_cdr(bytes(cdr), "sensor_msgs/msg/JointState")
+    assert list(back.name) == ["left_wheel_joint", "right_wheel_joint"]
+    assert len(back.position) == len(back.velocity) == 2
+
+
 async def test_enable_drive_deadman_over_slcan(rig: Rig) -> None:
     """Boot over slcan, enable, 0.5 m/s gives 5 rad/s on both wheels, then the deadman stops them by quick stop."""
     await booted(rig)

@@ -21,7 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gatewayd.config.cia402_segments import Polled, Shape, names, segments
+from gatewayd.config.cia402_segments import DEFAULT_JOINTS, JOINT_NAME_LENGTH, Polled, Shape, names, segments
 from gatewayd.config.devices import UNGUARDED, WRITERS
 from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
@@ -48,7 +48,7 @@ if TYPE_CHECKING:
 PROFILES = ("diff_drive", "cia402_drive")
 COMMON_KEYS = ("bus", "profile", "gear_ratio", "encoder_cpr", "mode", "deadman", "poll", "stale_after", "prefix",
                "heartbeat", "heartbeat_timeout", "consumer_timeout", "event_timer", "inhibit", "boot_timeout", "sdo")
-DIFF_KEYS = (*COMMON_KEYS, "drives", "wheel_radius", "track_width", "command", "max_wheel_speed")
+DIFF_KEYS = (*COMMON_KEYS, "drives", "wheel_radius", "track_width", "command", "max_wheel_speed", "joints")
 SINGLE_KEYS = (*COMMON_KEYS, "node", "eds", "invert", "max_speed")
 DRIVE_KEYS = ("node", "eds", "invert")
 SDO_KEYS = ("drive", "index", "subindex", "type", "scale", "unit")
@@ -133,12 +133,13 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
                      f"command '{command}' is not one of {', '.join(COMMANDS)}", did_you_mean(command, COMMANDS))
         ok = False
     timing = _timing(report, node, path)
+    joints = _joints(report, node, path) if diff else DEFAULT_JOINTS
     prefix = _prefix(report, node, path, "wheel" if diff else name)
     polled, sdo = _sdo(report, node, path, drives or {}, diff)
     deadman = get_duration(report, node, "deadman", path) or DEFAULT_DEADMAN
     poll = get_duration(report, node, "poll", path) or DEFAULT_POLL
     stale = get_duration(report, node, "stale_after", path) or DEFAULT_STALE
-    if not ok or bus is None or drives is None or prefix is None or timing is None or sdo is None:
+    if not ok or bus is None or drives is None or prefix is None or timing is None or sdo is None or joints is None:
         return None
     _deadman_warning(report, node, path, deadman)
     bus_model = context.buses.get(bus)
@@ -148,7 +149,7 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
                     "mode expects a SYNC every cycle (many drives take no new target, or fault, without one)",
                     f"give buses.{bus} a sync period, e.g. sync: 10ms, or use mode 3")
     shape = Shape(profile, prefix, tuple(drives), command or "twist",
-                  _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled)
+                  _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled, joints)
     _register(context, node, path, shape)
     options += [("drives", {role: dict(spec) for role, spec in drives.items()}), ("command", command or "twist"),
                 ("sdo", sdo), *timing]
@@ -212,6 +213,36 @@ def _timing(report: Report, node: MapNode, path: str) -> list[tuple[str, Value]]
                      f"heartbeat_timeout {loss:g} s must be longer than the drives' heartbeat {beat:g} s")
         ok = False
     return out if ok else None
+
+
+def _joints(report: Report, node: MapNode, path: str) -> tuple[str, str] | None:
+    """`joints: {left: NAME, right: NAME}`: the names JointState carries (each defaults on its own)."""
+    if value_of(report, node, "joints", path) is None:
+        return DEFAULT_JOINTS
+    mapping = get_map(report, node, "joints", path)
+    if mapping is None:
+        return None
+    where = join(path, "joints")
+    check_keys(report, mapping, where, ROLES)
+    out: list[str] = []
+    ok = True
+    for role, default in zip(ROLES, DEFAULT_JOINTS, strict=True):
+        at = value_of(report, mapping, role, where)
+        value = get_str(report, mapping, role, where)
+        if at is not None and value is None:
+            ok = False  # not text: recorded by get_str
+            continue
+        joint = default if value is None else value
+        if at is not None and not (0 < len(joint) <= JOINT_NAME_LENGTH and joint.isascii() and joint.isprintable()):
+            report.error(at, join(where, role), f"joint name {joint!r} must be 1..{JOINT_NAME_LENGTH} printable ASCII "
+                         "characters", "the name of the joint in the robot description (URDF), e.g. left_wheel_joint")
+            ok = False
+        out.append(joint)
+    if ok and out[0] == out[1]:
+        report.error(value_of(report, mapping, "right", where) or mapping, join(where, "right"),
+                     f"both wheels are named '{out[0]}': JointState needs one name per joint")
+        ok = False
+    return (out[0], out[1]) if ok else None
 
 
 def _prefix(report: Report, node: MapNode, path: str, default: str) -> str | None:
@@ -399,6 +430,9 @@ def render_device(device: Device) -> dict[str, Any]:
             out[key] = value
     if diff:
         out["command"] = protocol.option("command")
+        joints = {role: state.field(f"{role}_joint").constant for role in ROLES}
+        if tuple(joints.values()) != DEFAULT_JOINTS:
+            out["joints"] = joints
     out["prefix"] = command.name.removesuffix("_cmd")
     out["deadman"] = format_duration(command.deadman or DEFAULT_DEADMAN)
     out["poll"] = format_duration(device.poll)

@@ -23,6 +23,8 @@ from gatewayd.model import (
 
 STATE_LENGTH = 24  # the longest CiA 402 state name, "not_ready_to_switch_on", is 22
 FAULT_TEXT_LENGTH = 63
+JOINT_NAME_LENGTH = 32
+DEFAULT_JOINTS = ("left_wheel_joint", "right_wheel_joint")  # the names robot descriptions (URDF) use most
 CONTROL = ("enable", "disable", "quick_stop", "fault_reset")
 TWIST = RosMapping(type="geometry_msgs/Twist", fields=(("linear.x", "linear"), ("angular.z", "angular")))
 
@@ -48,6 +50,7 @@ class Shape:
     deadman: float
     stale_after: float
     polled: tuple[Polled, ...] = ()
+    joints: tuple[str, ...] = DEFAULT_JOINTS  # diff_drive: JointState's names, left then right
 
 
 def segments(shape: Shape) -> tuple[Segment, ...]:
@@ -106,7 +109,12 @@ def _state(shape: Shape) -> Segment:
     fields += [Field(p.name, Scalar(p.prim), unit=p.unit, point=Point(f"sdo.{p.name}")) for p in shape.polled]
     ros = None
     if not single:
+        # The joint names are constants of the segment (every sample carries them), so that JointState's `name`
+        # is filled as robot_state_publisher and every other consumer needs it.
+        fields += [Field(f"{role}_joint", String(JOINT_NAME_LENGTH), constant=joint)
+                   for role, joint in zip(shape.roles, shape.joints, strict=True)]
         ros = RosMapping(type="sensor_msgs/JointState", fields=(
+            ("name[0]", "left_joint"), ("name[1]", "right_joint"),
             ("position[0]", "left_position"), ("position[1]", "right_position"),
             ("velocity[0]", "left_velocity"), ("velocity[1]", "right_velocity")))
     return Segment(names(shape)[2], Direction.TO_ROS, tuple(fields), stale_after=shape.stale_after, ros=ros)

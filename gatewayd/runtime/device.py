@@ -71,7 +71,10 @@ class DeviceTask:
         for index, segment in enumerate(device.segments):
             slot = Slot.of(segment)
             self._slots.append(slot)
-            self._values.append(slot.layout.unpack(bytes(slot.layout.size)))
+            values = slot.layout.unpack(bytes(slot.layout.size))
+            if segment.direction is Direction.TO_ROS:  # constants of a to_ros segment (JointState's names)
+                values.update({f.name: f.constant for f in segment.fields if f.constant is not None})
+            self._values.append(values)
             self._index[segment.name] = index
             if segment.direction is Direction.TO_ROS:
                 for f in segment.fields:

@@ -30,6 +30,18 @@ devices:
     profile: diff_drive
     drives: {left: {node: 4}, right: {node: 4}}
     prefix: twin
+  named:
+    bus: can0
+    profile: diff_drive
+    drives: {left: {node: 5}, right: {node: 6}}
+    prefix: named
+    joints: {left: "a joint name that is far too long for it", rihgt: x}
+  same:
+    bus: can0
+    profile: diff_drive
+    drives: {left: {node: 7}, right: {node: 8}}
+    prefix: same
+    joints: {left: wheel, right: wheel}
 # expect: 8:35: devices.wheels.drives.left.eds: EDS file '../../data/no_velocity.eds' has no object 0x606C (velocity actual value) (the CiA 402 driver writes or maps it)
 # expect: 8:35: devices.wheels.drives.left.eds: EDS file '../../data/no_velocity.eds' has no object 0x60FF (target velocity) (the CiA 402 driver writes or maps it)
 # expect: 8:116: devices.wheels.drives.right.invrt: unknown key 'invrt' (did you mean invert?)
@@ -46,3 +58,6 @@ devices:
 # expect: 24:5: devices.spindle.wheel_radius: unknown key 'wheel_radius'
 # expect: 27:14: devices.other.profile: unknown CANopen profile 'difdrive' (did you mean diff_drive?)
 # expect: 31:45: devices.twins.drives.right.node: node 4 is also the left drive's (every CANopen node has its own id)
+# expect: 38:20: devices.named.joints.left: joint name 'a joint name that is far too long for it' must be 1..32 printable ASCII characters (the name of the joint in the robot description (URDF), e.g. left_wheel_joint)
+# expect: 38:64: devices.named.joints.rihgt: unknown key 'rihgt' (did you mean right?)
+# expect: 44:34: devices.same.joints.right: both wheels are named 'wheel': JointState needs one name per joint
