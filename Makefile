@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 DEMO_SECONDS ?= 0
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: demo test lint typecheck unit unit-asyncio deps venv bench install clean-demo
+.PHONY: demo demo-devices test lint typecheck unit unit-asyncio deps venv bench install clean-demo
 
 # A venv with the package and its test extras; rebuilt when pyproject.toml changes.
 $(BIN)/.installed: pyproject.toml
@@ -22,6 +22,10 @@ deps:
 
 demo: venv
 	DEMO_SECONDS=$(DEMO_SECONDS) tools/demo.sh
+
+# The demo's devices and gatewayd without the demo's writers: for ROS nodes to command (docs/ros.md).
+demo-devices: venv
+	DEMO_WRITERS=0 DEMO_SECONDS=$(DEMO_SECONDS) tools/demo.sh
 
 lint: venv
 	$(BIN)/ruff check gatewayd tests tools

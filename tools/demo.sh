@@ -2,11 +2,14 @@
 # `make demo`: simulated BMS, conveyor PLC, HC10 arm, RS-485 I/O modules and CANopen wheel drives, gatewayd on
 # etc/gatewayd.yaml, and a live `gatewayctl dump conveyor --watch`. Ctrl-C (or DEMO_SECONDS running out) stops
 # everything and removes the map's segments, so no process or segment is left behind.
+# `make demo-devices` (DEMO_WRITERS=0): the same devices and gatewayd, but none of the demo's own writers (the
+# conveyor hold, the wheel enable and twist), so that ROS nodes (docs/ros.md) are the only commanding side.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 MAP=${MAP:-etc/gatewayd.yaml}
 DEMO_SECONDS=${DEMO_SECONDS:-0}
+DEMO_WRITERS=${DEMO_WRITERS:-1}
 run=$(mktemp -d -t gatewayd-demo.XXXXXX)
 sock=$run/control.sock
 sim_pid=""; gw_pid=""; hold_pid=""; wheels_pid=""; drives_pid=""; bms_pid=""; rtu=/tmp/gatewayd-demo/rs485
@@ -48,6 +51,18 @@ for _ in $(seq 100); do
   kill -0 "$gw_pid" 2>/dev/null || { cat "$run/gatewayd.log"; exit 1; }
   sleep 0.1
 done
+
+if [ "$DEMO_WRITERS" = 0 ]; then
+  echo "gatewayd is running (pid $gw_pid) on $MAP with every simulated device and no writer: command it from ROS"
+  echo "(docs/ros.md) or gatewayctl write; 'gatewayctl status --socket $sock' shows it. Ctrl-C stops everything."
+  if [ "$DEMO_SECONDS" -gt 0 ]; then
+    sleep "$DEMO_SECONDS"
+    "$BIN/gatewayctl" --config "$MAP" status --socket "$sock"
+  else
+    wait "$gw_pid"
+  fi
+  exit 0
+fi
 
 # Commission the belt as a technician would: hold a setpoint in the deadman-guarded command segment (the
 # sequence keeps advancing, like a hold-to-run button); the PLC ramps the belt to it. Released at the end,
