@@ -13,7 +13,8 @@ EXAMPLE = MAPS / "good" / "serial_issue_example.yaml"
 
 
 def test_issue_example_builds_the_bms_segment_from_cells_and_temperatures() -> None:
-    """cells: 16 and temperatures: 3 size the arrays; every field is its own point; BatteryState is the type."""
+    """cells: 16 sizes the cell arrays (cell_temperature too, as BatteryState has it), temperatures: 3 the
+    sensors'; every field is its own point; BatteryState is the type."""
     config = load(EXAMPLE)
     bms = config.device("bms")
     assert bms.protocol is not None and bms.protocol.kind == "jbd"
@@ -22,14 +23,18 @@ def test_issue_example_builds_the_bms_segment_from_cells_and_temperatures() -> N
     (segment,) = bms.segments
     assert segment.name == "bms_state" and segment.direction is Direction.TO_ROS
     assert segment.field("cell_voltage").type == Array(Scalar(Prim.REAL), 0, 15)
-    assert segment.field("cell_temperature").type == Array(Scalar(Prim.REAL), 0, 2)
+    assert segment.field("cell_temperature").type == Array(Scalar(Prim.REAL), 0, 15)
+    assert segment.field("sensor_temperature").type == Array(Scalar(Prim.REAL), 0, 2)
+    assert segment.field("sensor_temperature").unit == "degC"
     assert segment.field("cell_balancing").type == Array(Scalar(Prim.BOOL), 0, 15)
     assert segment.field("serial_number").type == String(32)
     assert segment.field("energy_total").unit == "Wh" and segment.field("cell_delta").unit == "V"
     assert all(f.point == Point(f.name) for f in segment.fields)
     assert segment.ros is not None and segment.ros.type == "sensor_msgs/BatteryState"
     assert ("cell_voltage", "cell_voltage") in segment.ros.fields and len(segment.ros.fields) == 15
-    assert layout_of(segment).size == 240
+    assert ("cell_temperature", "cell_temperature") in segment.ros.fields
+    assert not any("sensor_temperature" in pair for pair in segment.ros.fields)  # no BatteryState field for it
+    assert layout_of(segment).size == 312
 
 
 def test_issue_example_frames_fields_by_index_and_regex() -> None:

@@ -15,7 +15,8 @@ import pytest
 from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import BinaryFormat, encode_binary
 from gatewayd.codegen.header import render_header
-from gatewayd.ctl.dump import print_status
+from gatewayd.config.serial_devices import bms_segment
+from gatewayd.ctl.dump import _jsonable, bms_summary, print_status, render_bms
 from gatewayd.ctl.main import main
 from gatewayd.shm.layout import layout_of
 from tests import cpeer
@@ -210,6 +211,12 @@ async def test_dump_bms_is_a_battery_table_and_json(tmp_path: Path, capsys: pyte
         assert "over-current  ALARM: |-10.0 A| above 8.0 A" in text and " Wh today" in text
         assert main(["--config", str(rig.map_path), "dump", "bms", "--json"]) == 0
         state = json.loads(capsys.readouterr().out)
+        fields = state["segments"][rig.name("bms")]["fields"]
+        sensors = fields["sensor_temperature"]["value"]
+        assert len(sensors) == 2 and fields["temperature"]["value"] == max(sensors)
+        assert f"sensors {sensors[0]:.1f}, {sensors[1]:.1f} degC" in text
+        assert fields["cell_temperature"]["value"] == ["NaN"] * 4  # one per cell, none measured
+        assert not [line for line in text.splitlines() if "cell " in line and "degC" in line]  # so not shown
         bms = state["segments"][rig.name("bms")]["bms"]
         assert bms["protection"] == ["cell_overvoltage"] and bms["health"] == "OVERVOLTAGE"
         assert [c["mark"] for c in bms["cells"]].count("min") == 1
@@ -219,6 +226,20 @@ async def test_dump_bms_is_a_battery_table_and_json(tmp_path: Path, capsys: pyte
         status = capsys.readouterr().out
         assert "bus uart (serial): up" in status and "traffic: up True, rx bytes" in status
         assert "driver: requests" in status and "protection cell_overvoltage" in status
+
+
+def test_dump_bms_shows_cell_temperatures_only_when_one_is_known() -> None:
+    """A cell line gets its temperature once any cell's is finite; all NaN (JBD, Daly) shows none."""
+    segment = bms_segment("bms_state", 2, 1)
+    values = {**layout_of(segment).unpack(bytes(layout_of(segment).size)), "cell_voltage": (3.3, 3.31),
+              "cell_temperature": (math.nan, math.nan), "sensor_temperature": (24.5,), "temperature": 24.5}
+    fields = {f.name: {"value": _jsonable(values[f.name]), "unit": f.unit} for f in segment.fields}
+    text = "\n".join(render_bms("bms_state", {"fields": fields, "bms": bms_summary(fields)}))
+    assert "sensors 24.5 degC" in text and "cell  2   3.310 V" in text
+    assert not [line for line in text.splitlines() if "cell " in line and "degC" in line]
+    fields["cell_temperature"]["value"] = [30.4, "NaN"]
+    text = "\n".join(render_bms("bms_state", {"fields": fields, "bms": bms_summary(fields)}))
+    assert "cell  1   3.300 V  30.4 degC  <- min" in text and "cell  2   3.310 V  n/a" in text
 
 
 BINARY_MAP = """

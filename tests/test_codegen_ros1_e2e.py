@@ -1,7 +1,8 @@
 """`gatewayctl codegen ros1` for real: catkin_make the generated package, run it under a roscore with gatewayd.
 
 Debian 12's own ROS 1 (roscpp, catkin, roscore, rostopic; tools/deps.sh installs them). The package is built
-once per module; each test runs gatewayd on a pymodbus server, the generated node, and rostopic.
+once per module; each test runs gatewayd on a pymodbus server and a simulated JBD BMS (on a pty), the generated
+node, and rostopic.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from gatewayd.shm.client import unlink
 from gatewayd.shm.layout import layout_of
 from tests import cpeer
 from tests.rig import Rig, until
+from tools.sim.bms import Battery, BmsSim
 from tools.sim.server import SimServer
 
 ROS_TOOLS = ("catkin_make", "roscore", "rostopic", "g++", "cmake")
@@ -58,6 +60,7 @@ gateway:
   shm: {{mode: "0660", group: null, lock_timeout: 50ms}}
 buses:
   plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+  bms_uart: {{kind: serial, device: "{bms}", timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
 types:
   Tool:
     members:
@@ -147,6 +150,14 @@ devices:
           label: {{type: "STRING[8]", to: {{holding: 52, count: 4}}}}
           when:  {{type: TIME, to: {{holding: 56}}}}
           names: {{type: "ARRAY[0..1] OF STRING[4]", to: {{holding: 60, count: 2}}}}
+  bms:
+    bus: bms_uart
+    protocol: jbd
+    poll: 100ms
+    cells: 4
+    temperatures: 2
+    segment: r1bms_@U@
+    state_file: energy.json
 """.replace("@U@", U)
 
 BELT = Register(Table.HOLDING, 10, Encoding.FLOAT32)
@@ -187,7 +198,7 @@ def _system_env(tmp: Path) -> dict[str, str]:
 def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Generate the package from MAP and catkin_make it once; the workspace and its sourced environment."""
     tmp = tmp_path_factory.mktemp("ros1")
-    config = loads(MAP.format(plc=1502), filename=str(tmp / "map.yaml"))
+    config = loads(MAP.format(plc=1502, bms="/dev/null"), filename=str(tmp / "map.yaml"))
     ws = tmp / "ws"
     render_ros1(config, ws / "src", PACKAGE)
     env = _system_env(tmp)
@@ -297,9 +308,10 @@ async def stop(proc: asyncio.subprocess.Process) -> None:
 
 @pytest.fixture
 async def system(tmp_path: Path, plc: SimServer, built: dict[str, Any], ros: dict[str, str]) -> Any:
-    """gatewayd on the simulator, then the generated node (the documented start order)."""
-    rig = Rig(tmp_path, MAP, plc=plc.port)
-    async with rig:
+    """gatewayd on the simulators, then the generated node (the documented start order)."""
+    link = tmp_path / "ttyBMS"
+    rig = Rig(tmp_path, MAP, plc=plc.port, bms=link)
+    async with BmsSim("jbd", link, Battery(cells=4, temperatures=2)), rig:
         node = Node(built, ros)
         try:
             yield rig, node
@@ -338,6 +350,14 @@ async def test_device_values_arrive_on_ros_topics(plc: SimServer, system: Any, r
     assert battery["current"] == -3.25
     assert math.isclose(battery["percentage"], 0.87, rel_tol=1e-6)
     assert battery["charge"] == 0.0  # unmapped: the message's default
+
+    # The JBD BMS's own mapping: one cell_temperature per cell, each NaN (unknown; it measures 2 NTCs).
+    await until(lambda: rig.dump("bms")["segments"][f"r1bms_{U}"]["quality"] == "GOOD", 10, "a BMS sample")
+    pack = await echo(ros, f"/r1bms_{U}")
+    assert len(pack["cell_voltage"]) == 4 and all(v > 2.0 for v in pack["cell_voltage"])
+    assert len(pack["cell_temperature"]) == len(pack["cell_voltage"])
+    assert all(math.isnan(float(t)) for t in pack["cell_temperature"])  # rostopic prints nan, YAML's string
+    assert 20.0 < pack["temperature"] < 40.0 and pack["power_supply_technology"] == 0
 
     conveyor = await echo(ros, f"/t{U}/line1/conveyor")
     assert conveyor["data"] == [1.25, 4242.0]

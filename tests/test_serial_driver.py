@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import random
 import time
@@ -113,6 +114,13 @@ async def test_bms_driver_publishes_every_field_of_its_segment(tmp_path: Path, l
         assert values["current"] == pytest.approx(-5.0)
         assert values["percentage"] == pytest.approx(0.5, abs=0.01)
         assert values["serial_number"] == ("SIM-BMS-0001" if protocol == "jbd" else "")
+        sensors = values["sensor_temperature"]
+        assert isinstance(sensors, tuple)
+        assert sensors == pytest.approx(tuple(sim.battery.temps()), abs=1.0)  # daly: whole degC
+        assert values["temperature"] == max(sensors)
+        cell_temps = values["cell_temperature"]
+        assert isinstance(cell_temps, tuple) and len(cell_temps) == 4  # one per cell, none measured
+        assert all(math.isnan(t) for t in cell_temps)
         await driver.close()
 
 

@@ -160,15 +160,19 @@ def _bms_device(
 
 
 def bms_segment(name: str, cells: int, temperatures: int, stale_after: float | None = None) -> Segment:
-    """The BatteryState-shaped segment of a JBD or Daly BMS: each field's point key is its own name."""
+    """The BatteryState-shaped segment of a JBD or Daly BMS: each field's point key is its own name.
+
+    BatteryState wants one `cell_temperature` per cell (NaN when unknown), so it is sized by `cells` like
+    `cell_voltage`; the BMS's `temperatures` NTC sensors, which are not per cell, get `sensor_temperature`."""
     cell_reals = Array(REAL, 0, cells - 1)
     spec: list[tuple[str, CType, str | None]] = [
         ("voltage", REAL, "V"), ("temperature", REAL, "degC"), ("current", REAL, "A"), ("charge", REAL, "Ah"),
         ("capacity", REAL, "Ah"), ("design_capacity", REAL, "Ah"), ("percentage", REAL, None),
         ("power_supply_status", Scalar(Prim.USINT), None), ("power_supply_health", Scalar(Prim.USINT), None),
         ("power_supply_technology", Scalar(Prim.USINT), None), ("present", Scalar(Prim.BOOL), None),
-        ("cell_voltage", cell_reals, "V"), ("cell_temperature", Array(REAL, 0, temperatures - 1), "degC"),
+        ("cell_voltage", cell_reals, "V"), ("cell_temperature", cell_reals, "degC"),
         ("location", String(TEXT_LENGTH), None), ("serial_number", String(TEXT_LENGTH), None),
+        ("sensor_temperature", Array(REAL, 0, temperatures - 1), "degC"),
         ("cycles", Scalar(Prim.UINT), None), ("protection", Scalar(Prim.UINT), None),
         ("charge_fet", Scalar(Prim.BOOL), None), ("discharge_fet", Scalar(Prim.BOOL), None),
         ("cell_balancing", Array(Scalar(Prim.BOOL), 0, cells - 1), None),

@@ -1,8 +1,9 @@
 """`gatewayctl dump`: a device's segments read straight from shared memory, as text or stable JSON.
 
 A BMS (a jbd or daly device) is shown as a battery table instead of a field list: voltage, current, charge,
-temperatures, FETs, protections by name, the over-current alarm, energy, and every cell with the lowest and
-highest marked; its JSON entry adds a `bms` object with the same reading (docs/devices/bms.md).
+the temperature sensors, FETs, protections by name, the over-current alarm, energy, and every cell with the
+lowest and highest marked (and its temperature, if any cell's is known); its JSON entry adds a `bms` object
+with the same reading (docs/devices/bms.md).
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ def render_bms(name: str, seg: dict[str, Any]) -> list[str]:
     alarm = (f"ALARM: |{_num(v['current'], 1, 'A')}| above {_num(v['overcurrent_limit'], 1, 'A')}"
              if v["overcurrent"] else f"ok (limit {_num(v['overcurrent_limit'], 1, 'A')})"
              if v["overcurrent_limit"] else "no limit set")
-    temps = ", ".join(_num(t, 1) for t in v["cell_temperature"])
+    temps = ", ".join(_num(t, 1) for t in v["sensor_temperature"])
     lines = [
         f"    voltage       {_num(v['voltage'], 2, 'V'):>10}     current {_num(v['current'], 2, 'A'):>9}     "
         f"power {_num(v['power'], 1, 'W')}",
@@ -142,8 +143,13 @@ def render_bms(name: str, seg: dict[str, Any]) -> list[str]:
         f"    cells         min {_num(v['cell_min'], 3, 'V')}, max {_num(v['cell_max'], 3, 'V')}, delta "
         f"{_num(v['cell_delta'] * 1000 if isinstance(v['cell_delta'], float) else None, 0, 'mV')}",
     ]
-    for cell in b["cells"]:
+    cell_temps = v.get("cell_temperature") or []
+    if not any(isinstance(t, float) and math.isfinite(t) for t in cell_temps):
+        cell_temps = []  # all unknown (NaN), as from every JBD and Daly BMS: not worth a column
+    for i, cell in enumerate(b["cells"]):
         notes = [n for n in (cell["mark"] and f"<- {cell['mark']}", cell["balancing"] and "balancing") if n]
+        if i < len(cell_temps):
+            notes.insert(0, _num(cell_temps[i], 1, "degC"))
         lines.append(f"      cell {cell['cell']:>2}   {_num(cell['voltage'], 3, 'V')}  {'  '.join(notes)}".rstrip())
     if v.get("location") or v.get("serial_number"):
         lines.append(f"    location      {v.get('location') or '-'}, serial number {v.get('serial_number') or '-'}")

@@ -94,7 +94,7 @@ class Reading(NamedTuple):
     discharge_fet: bool
     balance: int  # bit i: cell i + 1
     cells: tuple[float, ...]
-    temperatures: tuple[float, ...]
+    temperatures: tuple[float, ...]  # the NTC sensors' (neither protocol reports a temperature per cell)
     name: str = ""
 
 
@@ -154,7 +154,8 @@ class _BmsDriver(LineDriver):
             "charge": r.remaining, "capacity": r.full, "design_capacity": r.design, "percentage": r.soc / 100,
             "power_supply_status": _supply_status(r), "power_supply_health": _health(r.protection),
             "power_supply_technology": self._technology, "present": True, "cell_voltage": cells,
-            "cell_temperature": _sized(r.temperatures, self.temperatures), "location": self._location,
+            "cell_temperature": (math.nan,) * self.cells,  # JBD and Daly measure NTCs, not cells: unknown
+            "sensor_temperature": _sized(r.temperatures, self.temperatures), "location": self._location,
             "serial_number": str(self._serial) if self._serial is not None else r.name, "cycles": r.cycles,
             "protection": r.protection, "charge_fet": r.charge_fet, "discharge_fet": r.discharge_fet,
             "cell_balancing": jbd.balance_cells(r.balance, self.cells), "cell_min": low, "cell_max": high,
