@@ -74,7 +74,8 @@ def test_joint_names_from_the_map_reach_the_segment_and_survive_expand(tmp_path:
     from gatewayd.config import loads
     from gatewayd.config.render import render_map
 
-    text = ISSUE.replace("    deadman: 200ms\n", "    deadman: 200ms\n    joints: {left: base_l_wheel, right: base_r_wheel}\n")
+    joints = "    joints: {left: base_l_wheel, right: base_r_wheel}\n"
+    text = ISSUE.replace("    deadman: 200ms\n", "    deadman: 200ms\n" + joints)
     config = load(write(tmp_path, text))
     state = config.device("wheels").segments[2]
     assert (state.field("left_joint").constant, state.field("right_joint").constant) == ("base_l_wheel",

@@ -112,11 +112,13 @@ async def test_wheel_state_names_its_joints_for_ros(rig: Rig) -> None:
     message = to_message(binding(device, segment, resolve(device, segment, "t_msgs", ROS2), "t_msgs"),
                          layout_of(segment).unpack(reading.data), reading.meta.update_wall_ns)
     store = get_typestore(Stores.ROS2_JAZZY)
-    cdr = store.serialize_cdr(store.types["sensor_msgs/msg/JointState"](
-        header=store.types["std_msgs/msg/Header"](stamp=store.types["builtin_interfaces/msg/Time"](
-            **message["header"]["stamp"]), frame_id=""), name=message["name"], position=np.array(message["position"], dtype=np.float64),
-        velocity=np.array(message["velocity"], dtype=np.float64), effort=np.array([], dtype=np.float64)),
-        "sensor_msgs/msg/JointState")
+    types = store.types
+    stamp = types["builtin_interfaces/msg/Time"](**message["header"]["stamp"])
+    joint_state = types["sensor_msgs/msg/JointState"](
+        header=types["std_msgs/msg/Header"](stamp=stamp, frame_id=""), name=message["name"],
+        position=np.array(message["position"], dtype=np.float64),
+        velocity=np.array(message["velocity"], dtype=np.float64), effort=np.array([], dtype=np.float64))
+    cdr = store.serialize_cdr(joint_state, "sensor_msgs/msg/JointState")
     back = store.deserialize_cdr(bytes(cdr), "sensor_msgs/msg/JointState")
     assert list(back.name) == ["left_wheel_joint", "right_wheel_joint"]
     assert len(back.position) == len(back.velocity) == 2
