@@ -85,7 +85,10 @@ class Pty:
                 while len(got) < count:
                     await more.wait()
                     more.clear()
-                    got += os.read(self.master, 65536)
+                    try:
+                        got += os.read(self.master, 65536)
+                    except BlockingIOError:  # a readiness the loop reported but another read took: wait again
+                        continue
         finally:
             loop.remove_reader(self.master)
         return bytes(got)
