@@ -328,7 +328,9 @@ class Field:
 
     `constant` (the map's `value:`) makes a to_device field a fixed setting of the device, such as a
     communication watchdog: written whenever outputs are restored (at startup and after every loss of contact,
-    before safe values), never taken from the segment (what ROS writes there is ignored). `restores_outputs`
+    before safe values), never taken from the segment (what ROS writes there is ignored); on a to_ros field
+    (built by a protocol module, not the map: a diff drive's joint names) it is a value every sample carries.
+    `restores_outputs`
     (a to_ros BOOL, e.g. an I/O module's "watchdog expired" bit): when it turns true, the device dropped its
     outputs on its own, so gatewayd restores them as after a loss of contact.
     """
