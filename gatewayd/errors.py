@@ -3,12 +3,16 @@
     GatewayError
     ├── ConfigError            the map is invalid; carries every Problem found (exit 78, EX_CONFIG)
     ├── TransportError         the link to a bus failed: connect refused, connection lost, port gone
-    │   └── DeviceTimeout      a request got no answer within the timeout
-    │       └── FrameError     the answer was unusable: CRC error, or a frame that does not fit the request
+    │   ├── DeviceTimeout      a request got no answer within the timeout
+    │   │   └── FrameError     the answer was unusable: CRC error, or a frame that does not fit the request
+    │   └── LinkDown           a shared bus is down and backing off (runtime/link.py)
     ├── DeviceError            the device answered, but with a protocol exception (e.g. Modbus code 2)
     ├── EncodeError            a value cannot be put on the wire (NaN, out of the encoding's range)
-    └── SegmentError           a shm segment or semaphore cannot be created, opened or used
-        └── PermissionProblem  it exists with an owner or mode this process cannot use
+    ├── SegmentError           a shm segment or semaphore cannot be created, opened or used
+    │   ├── PermissionProblem  it exists with an owner or mode this process cannot use
+    │   └── LayoutMismatch     a peer was built for another struct than the running gatewayd's (shm/peer.py)
+    ├── RemoteError            a robot queried over zenoh did not answer, or answered an error (ctl/remote.py)
+    └── ValueSyntax            a gatewayctl FIELD=VALUE that does not parse as the field's type (ctl/write.py)
 
 Transport errors and device timeouts mark a device COMM_LOST; device errors mark DEVICE_ERROR.
 """
@@ -73,6 +77,10 @@ class FrameError(DeviceTimeout):
     """
 
 
+class LinkDown(TransportError):
+    """The link is down and `ensure()` did not (or may not yet) bring it back; the backoff is already running."""
+
+
 class DeviceError(GatewayError):
     """The device answered with a protocol exception; `code` is the protocol's exception code."""
 
@@ -91,3 +99,15 @@ class SegmentError(GatewayError):
 
 class PermissionProblem(SegmentError):
     """A segment exists with an owner or mode this process cannot use; the message says what to do."""
+
+
+class LayoutMismatch(SegmentError):
+    """The running gatewayd's struct (sidecar layout hash and size) is not the one this peer was built for."""
+
+
+class RemoteError(GatewayError):
+    """The robot did not answer, or answered with an error."""
+
+
+class ValueSyntax(GatewayError):
+    """A FIELD=VALUE whose value does not parse as the field's type."""

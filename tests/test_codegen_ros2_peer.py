@@ -16,12 +16,12 @@ from collections.abc import Iterator
 
 import pytest
 
-from gatewayd.errors import SegmentError
+from gatewayd.errors import LayoutMismatch, SegmentError
 from gatewayd.model import Direction, Field, Prim, Quality, Scalar, Segment, ShmSettings, String, Time
 from gatewayd.ros.convert import STALE, Binding, Carry, Relay
 from gatewayd.shm import client
 from gatewayd.shm.layout import Layout, layout_of
-from gatewayd.shm.peer import LayoutMismatch, Peer
+from gatewayd.shm.peer import Peer
 from gatewayd.shm.segment import Segment as DaemonSegment
 from tests.rig import REPO
 

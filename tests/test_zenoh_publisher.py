@@ -27,6 +27,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from gatewayd.ctl import remote
 from gatewayd.ctl.dump import segment_state
+from gatewayd.errors import RemoteError
 from gatewayd.model import (
     Bus,
     Config,
@@ -482,7 +483,7 @@ async def test_fleet_values_and_queries(net: Net, daemon: Any) -> None:
     replies = [json.loads(r.ok.payload.to_bytes()) for r in ros.session.get("gatewayd/robot1/motor/*", timeout=3)
                if r.ok is not None]
     assert sorted(r["direction"] for r in replies) == ["to_device", "to_ros"]
-    with pytest.raises(remote.RemoteError):
+    with pytest.raises(RemoteError):
         await asyncio.to_thread(remote.dump, tool, "robot1", "nosuch", 1.0)
 
 

@@ -165,6 +165,7 @@ def _remote_settings(args: argparse.Namespace) -> ZenohSettings:
 def _remote(args: argparse.Namespace, what: str) -> int:
     """`--remote ROBOT dump DEVICE` / `status`: the robot's answer over zenoh, shown as locally."""
     from gatewayd.ctl import remote
+    from gatewayd.errors import RemoteError
 
     settings = _remote_settings(args)
     try:
@@ -172,7 +173,7 @@ def _remote(args: argparse.Namespace, what: str) -> int:
             state = remote.dump(settings, args.remote, args.device)
         else:
             state = remote.status(settings, args.remote)
-    except remote.RemoteError as exc:
+    except RemoteError as exc:
         print(f"gatewayctl: {exc}", file=sys.stderr)
         return EX_UNAVAILABLE
     if args.json:

@@ -11,15 +11,11 @@ import json
 from dataclasses import replace
 from typing import Any
 
-from gatewayd.errors import GatewayError
+from gatewayd.errors import RemoteError
 from gatewayd.model import ZenohSettings
 from gatewayd.zenoh import keyexpr
 
 TIMEOUT = 3.0  # seconds to wait for the robot's answer
-
-
-class RemoteError(GatewayError):
-    """The robot did not answer, or answered with an error."""
 
 
 def query(settings: ZenohSettings, key: str, timeout: float = TIMEOUT) -> Any:

@@ -12,7 +12,7 @@ import sys
 import time
 from decimal import Decimal, InvalidOperation
 
-from gatewayd.errors import GatewayError
+from gatewayd.errors import ValueSyntax
 from gatewayd.model import (
     Array,
     Config,
@@ -36,10 +36,6 @@ REPORT_WAIT = 2.0
 
 _TRUE = {"1", "true", "on", "yes"}
 _FALSE = {"0", "false", "off", "no"}
-
-
-class ValueSyntax(GatewayError):
-    """A FIELD=VALUE whose value does not parse as the field's type."""
 
 
 def parse_value(ctype: CType, text: str) -> Value:

@@ -37,11 +37,11 @@ import structlog
 
 from gatewayd.codecs.modbus import plan_reads
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, SegmentError, TransportError
+from gatewayd.errors import DeviceError, DeviceTimeout, GatewayError, LinkDown, SegmentError, TransportError
 from gatewayd.model import Device, Direction, Quality, ShmSettings, Value
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.keeper import Grid, Observer, SegmentKeeper
-from gatewayd.runtime.link import BusLink, LinkDown
+from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.outputs import LOG_EVERY, DriverWire, Outputs
 from gatewayd.runtime.registers import arbitrated, register_fields
 from gatewayd.runtime.scheduler import Scheduler

@@ -9,15 +9,11 @@ from dataclasses import dataclass
 import structlog
 
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.errors import TransportError
+from gatewayd.errors import LinkDown, TransportError
 from gatewayd.model import Bus
 from gatewayd.types import SampleBus
 
 log = structlog.get_logger()
-
-
-class LinkDown(TransportError):
-    """The link is down and `ensure()` did not (or may not yet) bring it back; the backoff is already running."""
 
 
 @dataclass(slots=True)

@@ -19,7 +19,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from gatewayd.errors import PermissionProblem, SegmentError
+from gatewayd.errors import LayoutMismatch, PermissionProblem, SegmentError
 from gatewayd.model import Quality, Result, Value
 from gatewayd.shm.client import LOCK_TIMEOUT, SegmentClient
 from gatewayd.shm.layout import Layout
@@ -30,10 +30,6 @@ __all__ = ["LayoutMismatch", "Peer", "Sample"]
 # Seconds between looks for objects gatewayd re-created (a peer unlinked them): it does so within a poll period,
 # and a new object's first sample is this much late at worst.
 REATTACH_CHECK = 0.2
-
-
-class LayoutMismatch(SegmentError):
-    """The running gatewayd's struct (sidecar layout hash and size) is not the one this peer was built for."""
 
 
 @dataclass(frozen=True, slots=True)
