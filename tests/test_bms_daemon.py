@@ -16,8 +16,9 @@ from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import BinaryFormat, encode_binary
 from gatewayd.codegen.header import render_header
 from gatewayd.config.serial_devices import bms_segment
-from gatewayd.ctl.dump import _jsonable, bms_summary, print_status, render_bms
+from gatewayd.ctl.dump import bms_summary, print_status, render_bms
 from gatewayd.ctl.main import main
+from gatewayd.shm.dumpshape import jsonable
 from gatewayd.shm.layout import layout_of
 from tests import cpeer
 from tests.rig import Rig, until
@@ -233,7 +234,7 @@ def test_dump_bms_shows_cell_temperatures_only_when_one_is_known() -> None:
     segment = bms_segment("bms_state", 2, 1)
     values = {**layout_of(segment).unpack(bytes(layout_of(segment).size)), "cell_voltage": (3.3, 3.31),
               "cell_temperature": (math.nan, math.nan), "sensor_temperature": (24.5,), "temperature": 24.5}
-    fields = {f.name: {"value": _jsonable(values[f.name]), "unit": f.unit} for f in segment.fields}
+    fields = {f.name: {"value": jsonable(values[f.name]), "unit": f.unit} for f in segment.fields}
     text = "\n".join(render_bms("bms_state", {"fields": fields, "bms": bms_summary(fields)}))
     assert "sensors 24.5 degC" in text and "cell  2   3.310 V" in text
     assert not [line for line in text.splitlines() if "cell " in line and "degC" in line]

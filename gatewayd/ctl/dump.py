@@ -16,21 +16,12 @@ from typing import Any
 
 from gatewayd.codecs.jbd import protection_names
 from gatewayd.errors import SegmentError
-from gatewayd.model import Device, Direction, Segment, Value
+from gatewayd.model import Device, Direction, Segment
 from gatewayd.shm import client
+from gatewayd.shm.dumpshape import jsonable, segment_entry
 from gatewayd.shm.layout import layout_of
 
 HEARTBEAT_LOST = 5.0  # seconds without a daemon heartbeat before dump says the daemon is not running
-
-
-def _jsonable(value: Value | None) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    return value
 
 
 def segment_state(segment: Segment) -> dict[str, Any]:
@@ -46,18 +37,11 @@ def segment_state(segment: Segment) -> dict[str, Any]:
     now = time.monotonic_ns()
     age = (now - meta.update_mono_ns) / 1e6 if meta.update_mono_ns else None
     beat = (now - meta.heartbeat_mono_ns) / 1e6 if meta.heartbeat_mono_ns else None
-    values = layout.unpack(snap.data)
-    entry.update(
-        quality=meta.quality.name if meta.valid else None,
-        age_ms=round(age, 1) if age is not None else None,
-        seq=meta.seq,
-        daemon_pid=meta.daemon_pid,
-        heartbeat_age_ms=round(beat, 1) if beat is not None else None,
+    entry = segment_entry(
+        segment, layout.unpack(snap.data), quality=meta.quality.name if meta.valid else None, age_ms=age,
+        seq=meta.seq, daemon_pid=meta.daemon_pid, heartbeat_age_ms=beat,
         daemon_alive=beat is not None and beat < HEARTBEAT_LOST * 1000,
-        layout_ok=meta.valid and meta.layout_hash == layout.hash and meta.struct_size == layout.size,
-        error=None,
-        fields={f.name: {"value": _jsonable(values.get(f.name)), "unit": f.unit} for f in segment.fields},
-    )
+        layout_ok=meta.valid and meta.layout_hash == layout.hash and meta.struct_size == layout.size)
     if segment.direction is Direction.TO_DEVICE:
         holding = meta.valid and meta.holding_safe
         entry.update(writer_seq=meta.writer_seq, applied_seq=meta.applied_seq, result=meta.result.name,
@@ -65,7 +49,7 @@ def segment_state(segment: Segment) -> dict[str, Any]:
         if holding:  # what the device has is the map's safe values, not what the segment holds
             for f in segment.fields:
                 if f.safe is not None:
-                    entry["fields"][f.name]["device"] = _jsonable(f.safe)
+                    entry["fields"][f.name]["device"] = jsonable(f.safe)
     return entry
 
 
