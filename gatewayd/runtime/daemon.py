@@ -1,4 +1,5 @@
-"""`gatewayd`: load the map, run the Gateway, speak to systemd, handle SIGTERM/SIGHUP, serve the control socket."""
+"""`gatewayd`: load the map, run the Gateway, speak to systemd, handle SIGTERM/SIGHUP, serve the control socket
+and, when the map asks, the metrics endpoint."""
 
 from __future__ import annotations
 
@@ -19,13 +20,14 @@ from gatewayd import logs
 from gatewayd.config import validate
 from gatewayd.defaults import DEFAULT_CONFIG, EX_CONFIG, config_path
 from gatewayd.errors import Problem
-from gatewayd.model import Config
+from gatewayd.model import Config, MetricsSettings
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.runtime.control import MAX_CLIENTS, ControlServer
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
 
 if TYPE_CHECKING:
+    from gatewayd.runtime.metrics import MetricsServer
     from gatewayd.zenoh.publisher import ZenohPublisher
 
 STALL_LIMIT = 2.0  # seconds the loop may lag before the watchdog stops being fed
@@ -63,6 +65,7 @@ class Daemon:
         self._lag = 0.0
         self._reloading: asyncio.Task[None] | None = None
         self._control: ControlServer | None = None
+        self._metrics: MetricsServer | None = None
         self._snapshot: tuple[float, bytes] | None = None  # (monotonic time built, encoded status reply)
         self._limited = RateLimitedLog(log, 10.0)
         self.loop: dict[str, str] = {}  # {"loop": "uvloop"|"asyncio", "loop_version": ...}, set by run()
@@ -82,7 +85,13 @@ class Daemon:
             status["zenoh"] = self.zenoh.status()
         if self._control is not None:
             status["control"] = self._control.status()
+        if self._metrics is not None:
+            status["metrics"] = self._metrics.status()
         return status
+
+    def _metrics_status(self) -> dict[str, Any]:
+        """What the metrics are built from: the status, with the loop's lag."""
+        return {**self.status(), "loop_lag_s": self._lag}
 
     def _status_reply(self) -> bytes:
         """The encoded status reply, rebuilt at most every STATUS_MAX_AGE (building it walks every device)."""
@@ -105,6 +114,7 @@ class Daemon:
             await self.zenoh.start()  # opens its session on its own thread: a missing router delays nothing
         await self.gateway.start()
         await self._start_control()
+        await self._start_metrics(self.gateway.config.metrics)
         for name, error in self.gateway.failed_segments():
             log.error("segment unavailable", segment=name, error=error)
         self._notify.send(READY="1", STATUS=self.gateway.summary())
@@ -122,6 +132,7 @@ class Daemon:
             await self.zenoh.stop()  # after the safe stop: ROS sees the node leave at once
         if self._control is not None:
             await self._control.close()
+        await self._stop_metrics()
         self._notify.close()
         log.info("stopped")
         return 0
@@ -151,6 +162,27 @@ class Daemon:
                       path=self._socket, error=str(exc))
             return
         self._control = server
+
+    async def _start_metrics(self, settings: MetricsSettings | None) -> None:
+        """Serve the metrics the map asks for; a port that cannot be bound is logged, the daemon runs on."""
+        if settings is None:
+            return
+        from gatewayd.runtime.metrics import MetricsServer, registry_of  # prometheus_client only when asked
+
+        server = MetricsServer(settings, registry_of(self._metrics_status))
+        try:
+            await server.start()
+        except OSError as exc:
+            log.error("metrics endpoint unavailable; running without metrics", listen=settings.listen,
+                      error=str(exc))
+            return
+        self._metrics = server
+        log.info("metrics endpoint listening", listen=settings.listen)
+
+    async def _stop_metrics(self) -> None:
+        server, self._metrics = self._metrics, None
+        if server is not None:
+            await server.close()
 
     def _handle(self, request: dict[str, Any]) -> dict[str, Any] | bytes:
         cmd = request.get("cmd")
@@ -194,11 +226,19 @@ class Daemon:
             return f"reload refused: {len(errors)} error(s) in {self.path}; the old map runs on"
         await self.gateway.reload(config)
         self._snapshot = None  # status shows the new graph at once (zenoh's reload below may take a while)
+        await self._reload_metrics(config.metrics)
         if self.zenoh is not None:
             await self.zenoh.reload(config)
         elif config.zenoh is not None:
             log.warning("the map's new zenoh: section takes effect at the next restart")
         return None
+
+    async def _reload_metrics(self, settings: MetricsSettings | None) -> None:
+        """Listen where the new map says: stopped, started, or moved (also retried after a failed bind)."""
+        if self._metrics is not None and self._metrics.settings == settings:
+            return
+        await self._stop_metrics()
+        await self._start_metrics(settings)
 
     async def _health(self) -> None:
         """Measure loop lag; feed the watchdog only while every device task is alive and the loop is not stalled."""
