@@ -88,4 +88,7 @@ async def test_daemon_publishes_over_zenoh_and_answers_remote_dump(
         unknown = await asyncio.to_thread(remote, "dump", "nosuch", "--json")
         assert unknown.returncode != 0
     finally:
-        assert await rig.stop() == 0, rig.log()
+        try:
+            assert await rig.stop() == 0, rig.log()
+        finally:
+            rig.clean()  # the daemon never unlinks its segments: the test does
