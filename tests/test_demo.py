@@ -65,7 +65,13 @@ def test_ctrl_c_stops_everything(demo_free, tmp_path: Path) -> None:
             assert time.monotonic() < deadline, Path(log.name).read_text()
             time.sleep(0.1)
         os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
-        proc.wait(timeout=30)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # say what is still running, and what the demo printed (it stops in ~0.4 s)
+            left = subprocess.run(["ps", "-o", "pid,stat,etime,args", "-s", str(proc.pid)], capture_output=True,
+                                  text=True, check=False).stdout
+            raise AssertionError(f"the demo did not stop within 30 s of Ctrl-C; still running:\n{left}\n"
+                                 f"{Path(log.name).read_text()[-3000:]}") from None
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
