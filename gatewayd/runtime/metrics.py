@@ -1,15 +1,17 @@
 """Prometheus metrics: the status picture as metric families at scrape time, served by a small HTTP/1.x GET
 endpoint on the event loop (docs/metrics.md).
 
-Nothing is counted for the metrics: every value is one `gatewayctl status` already shows, read when a scraper
-asks (`StatusCollector`), so a daemon that is not scraped pays nothing and one that is pays one status walk per
-scrape (at most one a second: the body is kept for MAX_AGE). The endpoint runs on the loop, with no thread:
+Nothing is counted on the devices' path for the metrics: every value is one `gatewayctl status` already shows,
+read when a scraper asks (`StatusCollector`), so a daemon that is not scraped pays nothing and one that is pays
+one status walk per scrape (at most one a second: the body is kept for MAX_AGE). The endpoint runs on the loop,
+with no thread:
 
-- `GET /metrics` (and HEAD) answers 200 with the text format; any other path 404, any other method 405;
-  a request that is not HTTP/1.x, or a head over REQUEST_LIMIT bytes, 400 or 431; one not complete within
-  READ_TIMEOUT, 408. Every connection carries one request (`Connection: close`);
+- `GET /metrics` (and HEAD) answers 200 with the text format; any other path 404, any other method 405; a
+  request line that is not HTTP/1.x 400, a head over REQUEST_LIMIT bytes 431, one not complete within
+  READ_TIMEOUT 408. Every connection carries one request (`Connection: close`);
 - at most MAX_CLIENTS connections are served at once; a connection beyond them is closed unanswered;
-- a reply the client does not read within READ_TIMEOUT is dropped with the connection;
+- a reply the client does not read within READ_TIMEOUT is dropped with the connection; after a reply, what the
+  client still sends is read and dropped (LINGER) so that closing does not reset the reply away;
 - whatever a client sends or fails to do costs that connection only, logged at most once per kind every
   LOG_INTERVAL seconds.
 

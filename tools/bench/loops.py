@@ -72,13 +72,15 @@ Status = Callable[[], Awaitable[dict[str, Any]]]
 
 @contextlib.asynccontextmanager
 async def warm_demo(tmp: Path, ports: dict[str, int], daemon_args: tuple[str, ...] = (),
-                    checkout: Path | None = None) -> AsyncIterator[tuple[asyncio.subprocess.Process, Status]]:
+                    checkout: Path | None = None,
+                    extra_map: str = "") -> AsyncIterator[tuple[asyncio.subprocess.Process, Status]]:
     """A gatewayd on a fresh demo copy, its wheels enabled and both holds running, every device GOOD and warm:
     (the daemon's process, its status); stopped and its segments removed on leaving. `checkout`: run the
-    daemon of that tree (cwd and PYTHONPATH) instead of this one's."""
+    daemon of that tree (cwd and PYTHONPATH) instead of this one's. `extra_map`: YAML appended to the map
+    (more top-level sections, e.g. `metrics:`)."""
     sfx = suffix()
     map_path = tmp / f"{sfx}.yaml"
-    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp))
+    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp) + extra_map)
     config = load(map_path)
     socket = str(tmp / f"{sfx}.sock")
     log = open(tmp / f"{sfx}.log", "wb")  # noqa: SIM115 - closed below, after the child is gone
