@@ -47,7 +47,7 @@ $(ZENOH_OLD_VENV)/.installed:
 # (GATEWAYD_TEST_LOOP, passed as --loop): pty readers, signals, to_thread, the CAN and zenoh threads.
 DAEMON_TESTS := tests/test_daemon.py tests/test_rtu_daemon.py tests/test_bms_daemon.py tests/test_canopen_daemon.py \
 	tests/test_dbc_daemon.py tests/test_zenoh_daemon.py tests/test_profiles_e2e.py tests/test_results.py \
-	tests/test_hostile_shm.py tests/test_reload.py
+	tests/test_hostile_shm.py tests/test_reload.py tests/test_metrics.py tests/test_device_task.py
 ASYNCIO_PASS = GATEWAYD_TEST_LOOP=asyncio $(BIN)/pytest -q $(DAEMON_TESTS)
 
 unit: venv deps $(ZENOH_OLD_VENV)/.installed
