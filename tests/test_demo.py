@@ -52,12 +52,18 @@ def test_bounded_demo_shows_the_conveyor_and_cleans_up(demo_free) -> None:
     assert "demo stopped" in out
 
 
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.timeout(90)
 def test_ctrl_c_stops_everything(demo_free, tmp_path: Path) -> None:
     """Ctrl-C (SIGINT to the foreground process group) stops the demo and removes its segments."""
     log = open(tmp_path / "demo.log", "w+")  # noqa: SIM115 - read back below
+    # As from a terminal: SIGINT at its default. A suite started in the background of a shell (`make test &`)
+    # inherits SIGINT ignored, and a shell or Python started with it ignored never sees a Ctrl-C.
     proc = subprocess.Popen(["make", "-s", "demo"], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_sigint_default)
     try:
         deadline = time.monotonic() + 40
         while "conveyor_state (to_ros): GOOD" not in Path(log.name).read_text():
