@@ -25,8 +25,8 @@ from typing import Any
 
 from gatewayd.config import load
 from gatewayd.ctl.control_client import request
-from gatewayd.ctl.dump import device_state
 from gatewayd.shm.client import unlink
+from gatewayd.snapshot import device_state
 
 _counter = itertools.count()
 REPO = Path(__file__).resolve().parent.parent

@@ -16,10 +16,11 @@ from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import BinaryFormat, encode_binary
 from gatewayd.codegen.header import render_header
 from gatewayd.config.serial_devices import bms_segment
-from gatewayd.ctl.dump import bms_summary, print_status, render_bms
+from gatewayd.ctl.dump import print_status, render_bms
 from gatewayd.ctl.main import main
 from gatewayd.shm.dumpshape import jsonable
 from gatewayd.shm.layout import layout_of
+from gatewayd.snapshot import bms_summary
 from tests import cpeer
 from tests.rig import Rig, until
 from tools.sim.bms import Battery, BmsSim

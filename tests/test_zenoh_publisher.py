@@ -26,7 +26,6 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 
 from gatewayd.ctl import remote
-from gatewayd.ctl.dump import segment_state
 from gatewayd.errors import RemoteError
 from gatewayd.model import (
     Bus,
@@ -49,6 +48,7 @@ from gatewayd.model import (
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
+from gatewayd.snapshot import segment_state
 from gatewayd.zenoh import attachment, liveliness
 from gatewayd.zenoh.publisher import ZenohPublisher
 from tests.test_sampled import LoopbackBus

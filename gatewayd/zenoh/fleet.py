@@ -1,6 +1,6 @@
 """The fleet side's values: a segment in the `gatewayctl dump --json` shape, from the sample the daemon holds.
 
-`gatewayd.ctl.dump.segment_state` reads a segment from shared memory (what the queryable answers); the value
+`gatewayd.snapshot.segment_state` reads a segment from shared memory (what the queryable answers); the value
 pushed on every update is built here from the sample the observer saw instead, so pushing never takes the
 segment's semaphore (the poll loop's lock) from another thread. Both fill gatewayd/shm/dumpshape.py's one shape.
 """

@@ -18,8 +18,8 @@ from typing import Any
 import structlog
 import zenoh
 
-from gatewayd.ctl.dump import device_state, segment_state
 from gatewayd.model import Config
+from gatewayd.snapshot import device_state, segment_state
 from gatewayd.zenoh import keyexpr
 
 log = structlog.get_logger()
