@@ -165,7 +165,8 @@ class DeviceTask:
     def publish_segment(self, segment: str, values: Mapping[str, Value], stamp: float | None = None) -> None:
         """One whole to_ros segment by field name, published now."""
         index = self._index[segment]
-        self._values[index] = dict(values)
+        # The driver hands over a dict made for this sample (registers.py): kept as is, not copied every poll.
+        self._values[index] = values if isinstance(values, dict) else dict(values)
         self._emit(index, time.time_ns() if stamp is None else int(stamp * 1e9), time.monotonic())
         self._heard()
 

@@ -46,12 +46,6 @@ class BusLink:
         """Whether the bus is open now."""
         return self.driver.up
 
-    async def _open(self) -> None:
-        await self.driver.open()
-
-    async def _close(self) -> None:
-        await self.driver.close()
-
     async def ensure(self, *, force: bool = False) -> None:
         """Connect if down and the backoff allows (`force`: regardless, for the safe values at stop); raise
         LinkDown while the link cannot be used."""
@@ -64,7 +58,7 @@ class BusLink:
             if now < self._retry_at and not force:
                 raise LinkDown(f"{self.last_error}; next reconnect attempt in {self._retry_at - now:.2f}s")
             try:
-                await self._open()
+                await self.driver.open()
             except TransportError as exc:
                 self._fail(str(exc))
                 raise LinkDown(str(exc)) from exc
@@ -78,7 +72,7 @@ class BusLink:
 
     async def lost(self, reason: str) -> None:
         """A request failed with a transport error: drop the connection and start backing off."""
-        await self._close()
+        await self.driver.close()
         self._fail(reason)
 
     def _fail(self, reason: str) -> None:
@@ -88,5 +82,5 @@ class BusLink:
 
     async def close(self) -> None:
         """Close the connection for good (the daemon stops, or a reload dropped this bus)."""
-        await self._close()
+        await self.driver.close()
 
