@@ -59,7 +59,6 @@ class DeviceTask:
     def __init__(self, device: Device, link: BusLink, shm: ShmSettings, timeout: float,
                  observer: Observer | None = None, scheduler: Scheduler | None = None) -> None:
         self.device = device
-        self.observer = observer  # told of every to_ros update (gatewayd.shm.segment.Segment.observer)
         self.link = link
         self.stats = DeviceStats()
         self.state = Quality.NOT_YET
