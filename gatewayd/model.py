@@ -622,11 +622,22 @@ class ShmSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class HealthSettings:
+    """The health segment (`gateway.health`): one shm segment, laid out from the map, in which the daemon writes
+    every device's and bus's state and counters every `period` for the generated ROS nodes' `/diagnostics`
+    (docs/ros.md). `segment` None: not published."""
+
+    segment: str | None = "gatewayd_health"
+    period: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
 class GatewaySettings:
     """Daemon-wide settings from the map's `gateway:` section."""
 
     shm: ShmSettings = ShmSettings()
     control_socket: str = "/run/gatewayd/control.sock"
+    health: HealthSettings = HealthSettings()
 
 
 @dataclass(frozen=True, slots=True)

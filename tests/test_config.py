@@ -27,6 +27,7 @@ from gatewayd.model import (
     Direction,
     Encoding,
     GatewaySettings,
+    HealthSettings,
     OnRange,
     Order,
     Prim,
@@ -179,6 +180,24 @@ def test_issue_example_model() -> None:
     assert isinstance(speed.safe, float)
     assert config.segments() == ((conveyor, state), (conveyor, cmd))
     assert config.types == ()
+
+
+def test_health_segment_settings_and_their_expansion() -> None:
+    """`gateway.health` names the health segment and its period; `enabled: false` turns it off; --expand writes
+    the section only when it differs from the default, and what it writes parses back to the same settings."""
+    from gatewayd.config.render import render_map
+
+    base = (MAPS / "good" / "minimal.yaml").read_text()
+    assert load(MAPS / "good" / "minimal.yaml").gateway.health == HealthSettings("gatewayd_health", 1.0)
+    custom = loads("gateway:\n  health: {segment: robot_health, period: 500ms}\n" + base, "custom.yaml")
+    assert custom.gateway.health == HealthSettings("robot_health", 0.5)
+    off = loads("gateway:\n  health: {enabled: false}\n" + base, "off.yaml")
+    assert off.gateway.health.segment is None
+    for config in (custom, off):
+        text = render_map(config)
+        assert "health:" in text
+        assert loads(text, "expanded.yaml").gateway.health == config.gateway.health
+    assert "health:" not in render_map(load(MAPS / "good" / "minimal.yaml"))
 
 
 def test_defaults_of_every_optional_key() -> None:
@@ -352,6 +371,7 @@ def test_every_key_is_documented() -> None:
         *parse.TOP_KEYS,
         *parse.GATEWAY_KEYS,
         *parse.SHM_KEYS,
+        *parse.HEALTH_KEYS,
         *parse.MODBUS_TCP_KEYS,
         *devices.DEVICE_KEYS,
         *devices.SEGMENT_KEYS,

@@ -241,7 +241,7 @@ def _walk(ctype: CType) -> Iterator[CType]:
 def _struct_types(config: Config) -> list[StructType]:
     """Every struct type declared or used, once, each after the types it contains (for the human reader)."""
     seen: dict[str, StructType] = {}
-    roots: list[CType] = list(config.types) + [f.type for _, s in config.segments() for f in s.fields]
+    roots: list[CType] = [*config.types, *(f.type for _, s in config.segments() for f in s.fields)]
     for root in roots:
         for t in _post_order(root):
             if seen.setdefault(t.name, t) != t:

@@ -18,6 +18,7 @@ from gatewayd.config.reading import (
     Report,
     as_map,
     check_keys,
+    get_bool,
     get_duration,
     get_map,
     get_str,
@@ -28,14 +29,18 @@ from gatewayd.config.structs import StructTable
 from gatewayd.config.yamlmarks import MapNode, ScalarNode, compose
 from gatewayd.config.zenoh import parse_zenoh
 from gatewayd.errors import Problem
-from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, ShmSettings
+from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, HealthSettings, ShmSettings
 
-__all__ = ["BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS", "parse_map"]
+__all__ = [
+    "BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "HEALTH_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS",
+    "parse_map",
+]
 
 TOP_KEYS = ("gateway", "types", "buses", "devices", "zenoh", "metrics")
 EXTENSION_PREFIX = "x-"  # top-level keys the parser ignores: a place for YAML anchors (`x-defaults: &d`)
-GATEWAY_KEYS = ("shm", "control_socket")
+GATEWAY_KEYS = ("shm", "control_socket", "health")
 SHM_KEYS = ("mode", "group", "lock_timeout")
+HEALTH_KEYS = ("enabled", "segment", "period")
 _MODE = re.compile(r"[0-7]{3,4}")
 
 
@@ -70,6 +75,7 @@ def parse_map(text: str, file: str, library: ProfileLibrary | None = None) -> tu
     metrics = parse_metrics(report, top)
     check_all(report, sites, structs)
     check_topics(report, sites, devices)
+    _check_health_name(report, top, gateway.health, devices)
     check_bus_load(report, buses.buses, buses.nodes, devices)
     if report.has_errors:
         return None, report.in_file_order()
@@ -82,7 +88,43 @@ def _gateway(report: Report, top: MapNode) -> GatewaySettings:
         return GatewaySettings()
     check_keys(report, node, "gateway", GATEWAY_KEYS)
     socket = get_str(report, node, "control_socket", "gateway")
-    return GatewaySettings(_shm(report, node), socket or GatewaySettings().control_socket)
+    return GatewaySettings(_shm(report, node), socket or GatewaySettings().control_socket, _health(report, node))
+
+
+def _health(report: Report, gateway: MapNode) -> HealthSettings:
+    path = "gateway.health"
+    default = HealthSettings()
+    node = get_map(report, gateway, "health", "gateway")
+    if node is None:
+        return default
+    check_keys(report, node, path, HEALTH_KEYS)
+    enabled = get_bool(report, node, "enabled", path)
+    segment = default.segment
+    name = node.entry("segment")
+    where = join(path, "segment")
+    key = name.value if name is not None and get_str(report, node, "segment", path) is not None else None
+    if isinstance(key, ScalarNode) and check_name(report, key, where, "segment"):
+        segment = key.text
+    period = get_duration(report, node, "period", path)
+    if period is not None and not 0.1 <= period <= 60:
+        entry = node.entry("period")
+        if entry is not None:
+            report.error(entry.value, join(path, "period"), "the health period must be between 100ms and 60s",
+                         "diagnostics are read about once a second")
+        period = None
+    return HealthSettings(None if enabled is False else segment, period or default.period)
+
+
+def _check_health_name(report: Report, top: MapNode, health: HealthSettings, devices: tuple[Device, ...]) -> None:
+    """The health segment's name may not be one of the map's segments (both would be one shm object)."""
+    if health.segment is None or not any(s.name == health.segment for d in devices for s in d.segments):
+        return
+    gateway = top.entry("gateway")
+    section = gateway.value if gateway is not None and isinstance(gateway.value, MapNode) else None
+    entry = section.entry("health") if section is not None else None
+    at = entry.value if entry is not None else top
+    report.error(at, "gateway.health", f"the health segment '{health.segment}' has the name of a segment of the map",
+                 "give `gateway.health.segment` another name")
 
 
 def _shm(report: Report, gateway: MapNode) -> ShmSettings:

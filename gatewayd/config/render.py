@@ -27,6 +27,7 @@ from gatewayd.model import (
     Encoding,
     Field,
     GatewaySettings,
+    HealthSettings,
     Member,
     ModbusRtuBus,
     OnRange,
@@ -98,7 +99,14 @@ def _gateway(gateway: GatewaySettings) -> dict[str, Any]:
     return {
         "shm": _Flow(mode=f"{shm.mode:04o}", group=shm.group, lock_timeout=duration(shm.lock_timeout)),
         "control_socket": gateway.control_socket,
+        **({} if gateway.health == HealthSettings() else {"health": _health(gateway.health)}),
     }
+
+
+def _health(health: HealthSettings) -> _Flow:
+    if health.segment is None:
+        return _Flow(enabled=False)
+    return _Flow(segment=health.segment, period=duration(health.period))
 
 
 def _struct(struct: StructType) -> dict[str, Any]:
