@@ -191,8 +191,9 @@ class _BmsDriver(LineDriver):
         self.energy.close()
 
     def status(self) -> dict[str, Any]:
-        """Counters, the active protections and the energy counter."""
+        """Counters, the active protections (by name, and as jbd.PROTECTION_BITS bits) and the energy counter."""
         return {**super().status(), "protection": jbd.protection_names(self._protection),
+                "protection_bits": self._protection,
                 "energy_today_wh": round(self.energy.today, 3), "energy_total_wh": round(self.energy.total, 3),
                 "energy_state_file": str(self.energy.path)}
 
