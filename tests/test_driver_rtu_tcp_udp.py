@@ -228,12 +228,13 @@ async def test_udp_server_going_away_is_a_transport_error(udp: UdpServer) -> Non
 
 
 async def test_udp_unit_zero_is_an_ordinary_unit(udp: UdpServer) -> None:
-    """Over UDP unit 0 is no broadcast: a read of it is sent and answered (here with pymodbus's exception 4,
-    since the server has no unit 0), not refused before sending as on an RTU line."""
+    """Over UDP unit 0 is no broadcast: a read of it is sent and answered (here with an exception reply, since
+    the server has no unit 0: 4 from pymodbus before 3.16.3, 11 "gateway target failed to respond" from
+    3.16.3), not refused before sending as on an RTU line."""
     async with make_udp(udp) as driver:
         with pytest.raises(DeviceError) as caught:
             await words(driver, H, 0, 1, unit=0)
-        assert caught.value.code == 4
+        assert caught.value.code in (4, 11)
         assert driver.stats.transactions == driver.stats.responses == 1
         assert driver.stats.exceptions == {0: 1}
 
