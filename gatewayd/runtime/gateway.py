@@ -10,10 +10,11 @@ from typing import Any
 
 import structlog
 
-from gatewayd import drivers
+from gatewayd import drivers, health
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
 from gatewayd.runtime.device import DeviceTask
+from gatewayd.runtime.health import HealthWriter
 from gatewayd.runtime.keeper import Observer
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.registers import RegisterBus
@@ -54,6 +55,7 @@ class Gateway:
         self._tasks: dict[str, DeviceTask] = {}
         self._runners: dict[str, asyncio.Task[None]] = {}
         self._scheduler = Scheduler()  # one timer for every device's poll slots and freshness deadlines
+        self._health: HealthWriter | None = None  # the health segment's writer (gateway.health)
         self.started_at = time.monotonic()
 
     # -- lifecycle ----------------------------------------------------------------------------------------
@@ -62,6 +64,25 @@ class Gateway:
         """Open every segment (failures are recorded, not fatal) and start one task per device."""
         for device in self.config.devices:
             self._start_device(device, self.config)
+        self._start_health(self.config)
+
+    def _start_health(self, config: Config) -> None:
+        plan = health.plan_of(config)
+        if plan is None:
+            return
+        self._health = HealthWriter(plan, config.gateway.shm, self.status, self._observer, self._scheduler)
+        self._health.start()
+
+    async def _reload_health(self, new: Config) -> None:
+        """A new writer when the health segment's layout, period or permissions change; else the same one."""
+        old = self._health
+        plan = health.plan_of(new)
+        if old is not None and plan == old.plan and new.gateway.shm == old.shm:
+            return
+        if old is not None:
+            await old.stop(mark_lost=plan is None or plan.segment.name != old.name)
+            self._health = None
+        self._start_health(new)
 
     def _link(self, bus: Bus) -> BusLink:
         link = self._links.get(bus.name)
@@ -121,6 +142,9 @@ class Gateway:
     async def stop(self) -> None:
         """Safe values out (all devices at once, each bounded by its timeout), segments closed, links closed."""
         await asyncio.gather(*(self._stop_device(n, safe=True) for n in list(self._tasks)))
+        if self._health is not None:
+            await self._health.stop()
+            self._health = None
         for link in self._links.values():
             await link.close()
         self._links.clear()
@@ -168,6 +192,7 @@ class Gateway:
                 await link.close()
         self._links = {n: link for n, link in self._links.items() if id(link) in in_use}
         self.config = new
+        await self._reload_health(new)
         report = ReloadReport(tuple(kept), tuple(started), tuple(restarted), tuple(stopped))
         log.info("map reloaded", kept=report.kept, started=report.started, restarted=report.restarted,
                  stopped=report.stopped)
@@ -201,7 +226,10 @@ class Gateway:
 
     def failed_segments(self) -> list[tuple[str, str]]:
         """(name, error) of every segment that cannot be opened now: the daemon runs DEGRADED."""
-        return [(s.segment.name, s.error) for t in self._tasks.values() for s in t.slots if s.error]
+        failed = [(s.segment.name, s.error) for t in self._tasks.values() for s in t.slots if s.error]
+        if self._health is not None and self._health.slot.error:
+            failed.append((self._health.name, self._health.slot.error))
+        return failed
 
     def summary(self) -> str:
         """One line for systemd's STATUS=."""
@@ -228,4 +256,5 @@ class Gateway:
             "summary": self.summary(),
             "buses": {n: self._bus_status(link) for n, link in self._links.items()},
             "devices": {n: t.status() for n, t in self._tasks.items()},
+            **({"health": self._health.status()} if self._health is not None else {}),
         }
