@@ -598,11 +598,14 @@ class DeviceProtocol:
     """What a non-register device speaks and its protocol's own settings, already checked by config.
 
     `kind` picks the driver (`jbd`, `daly`, `frames` on a serial bus; `diff_drive`/`cia402` on canopen; `dbc`
-    on can). `options` are that driver's settings as plain values (paths already resolved against the map's
-    directory); each driver module turns them into its own typed settings and documents them.
+    on can). `settings` is the protocol's own frozen, typed settings object, defined with its parser in
+    gatewayd/protocols/<protocol>.py (`BmsSettings`, `FramesSettings`); the driver takes it as it is.
+    `options` are the settings of the protocols not yet moved there (CANopen, DBC) as plain values (paths
+    already resolved against the map's directory), which their driver modules turn into typed settings.
     """
 
     kind: str
+    settings: object = None
     options: tuple[tuple[str, Value], ...] = ()
 
     def option(self, name: str, default: Value | None = None) -> Value | None:

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gatewayd.codecs.frames import BinaryField
 from gatewayd.config import load, loads
 from gatewayd.model import Array, Direction, Point, Prim, Scalar, String
+from gatewayd.protocols.bms import BmsSettings
+from gatewayd.protocols.frames import BinaryRecord, FramesSettings, TextRecord
 from gatewayd.shm.layout import layout_of
 
 MAPS = Path(__file__).parent / "maps"
@@ -18,7 +21,8 @@ def test_issue_example_builds_the_bms_segment_from_cells_and_temperatures() -> N
     config = load(EXAMPLE)
     bms = config.device("bms")
     assert bms.protocol is not None and bms.protocol.kind == "jbd"
-    assert bms.protocol.option("cells") == 16 and bms.protocol.option("overcurrent") == 60.0
+    assert isinstance(bms.protocol.settings, BmsSettings)
+    assert bms.protocol.settings.cells == 16 and bms.protocol.settings.overcurrent == 60.0
     assert bms.poll == 1.0 and bms.bus == "bms_uart"
     (segment,) = bms.segments
     assert segment.name == "bms_state" and segment.direction is Direction.TO_ROS
@@ -41,7 +45,7 @@ def test_issue_example_frames_fields_by_index_and_regex() -> None:
     """The frames device keeps its own segment; points carry index or regex, keys qualified by segment."""
     aux = load(EXAMPLE).device("aux_bms")
     assert aux.protocol is not None
-    assert dict(aux.protocol.options) == {"start": "#", "end": "\r\n", "separator": ",", "checksum": "xor8"}
+    assert aux.protocol.settings == FramesSettings(TextRecord("\r\n", "#", ",", "xor8"))
     (segment,) = aux.segments
     voltage, current, soc = segment.fields
     assert voltage.point == Point("aux_bms_state.voltage", index=0) and voltage.scale == 0.01
@@ -77,13 +81,15 @@ devices:
 """
     config = loads(text, str(tmp_path / "map.yaml"))
     pack = config.device("pack")
-    assert pack.protocol is not None
-    assert pack.protocol.option("state_file") == str(tmp_path / "state" / "pack.json")
-    assert pack.protocol.option("technology") == "life"
+    assert pack.protocol is not None and isinstance(pack.protocol.settings, BmsSettings)
+    assert pack.protocol.settings.state_file == str(tmp_path / "state" / "pack.json")
+    assert pack.protocol.settings.technology == "life" and pack.protocol.settings.technology_code == 4
     assert pack.segments[0].name == "bms_state"
     meter = config.device("meter")
-    assert meter.protocol is not None and meter.protocol.option("checksum") == "crc16_modbus"
-    assert meter.protocol.option("request") == "?" and meter.segments[0].stale_after == 5.0
+    assert meter.protocol is not None and isinstance(meter.protocol.settings, FramesSettings)
+    assert isinstance(meter.protocol.settings.record, TextRecord)
+    assert meter.protocol.settings.record.checksum == "crc16_modbus"
+    assert meter.protocol.settings.request == "?" and meter.segments[0].stale_after == 5.0
 
 
 def test_binary_frames_keep_their_layout_for_the_driver(tmp_path: Path) -> None:
@@ -105,11 +111,11 @@ devices:
 """
     meter = loads(text, str(tmp_path / "map.yaml")).device("meter")
     assert meter.protocol is not None
-    options = dict(meter.protocol.options)
-    assert options["format"] == "binary" and options["start_hex"] == "aa55" and options["length"] == 12
-    assert options["checksum"] == "crc16_modbus" and options["checksum_order"] == "little"
-    assert options["layout"] == (("meter_state.voltage", 2, "uint16", "big", 1),
-                                 ("meter_state.cells", 6, "uint8", "big", 2))
+    assert meter.protocol.settings == FramesSettings(BinaryRecord(
+        b"\xaa\x55", 12, "crc16_modbus", "little",
+        (BinaryField("meter_state.voltage", 2, "uint16", "big", 1),
+         BinaryField("meter_state.cells", 6, "uint8", "big", 2)),
+    ))
     assert meter.segments[0].field("voltage").point == Point("meter_state.voltage", index=2)
 
 

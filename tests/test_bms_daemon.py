@@ -15,9 +15,9 @@ import pytest
 from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import BinaryFormat, encode_binary
 from gatewayd.codegen.header import render_header
-from gatewayd.config.serial_devices import bms_segment
 from gatewayd.ctl.dump import print_status, render_bms
 from gatewayd.ctl.main import main
+from gatewayd.protocols.bms import bms_segment
 from gatewayd.shm.dumpshape import jsonable
 from gatewayd.shm.layout import layout_of
 from gatewayd.snapshot import bms_summary

@@ -70,7 +70,7 @@ def device(options: dict[str, Any] | None = None, kind: str = "diff_drive") -> D
         "boot_timeout": 0.5, "heartbeat_timeout": 0.3,
     }
     opts.update(options or {})
-    return Device("wheels", "can0", 0, 0.1, (), protocol=DeviceProtocol(kind, tuple(opts.items())))
+    return Device("wheels", "can0", 0, 0.1, (), protocol=DeviceProtocol(kind, options=tuple(opts.items())))
 
 
 async def bench(options: dict[str, Any] | None = None, sync: float | None = None, eds: Path = EDS,

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.devices import parse_settings
+from gatewayd.config.durations import duration
 from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import IDENTIFIER, check_name
 from gatewayd.config.reading import (
@@ -42,7 +43,6 @@ from gatewayd.config.reading import (
     join,
     value_of,
 )
-from gatewayd.config.render import duration
 from gatewayd.config.rosmap import parse_ros
 from gatewayd.config.structs import get_type
 from gatewayd.config.values import safe_value
@@ -97,7 +97,8 @@ def parse_dbc_device(report: Report, name: str, node: MapNode, path: str, contex
     poll = settings.poll
     if value_of(report, node, "poll", path) is None:  # commands are looked at every poll: as often as sent
         poll = min([poll, *(s.cycle for s in segments if s.cycle is not None)])
-    return Device(name, settings.bus, 0, poll, segments, protocol=DeviceProtocol("dbc", (("dbc", str(dbc_path)),)))
+    protocol = DeviceProtocol("dbc", options=(("dbc", str(dbc_path)),))
+    return Device(name, settings.bus, 0, poll, segments, protocol=protocol)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.cia402_segments import DEFAULT_JOINTS, JOINT_NAME_LENGTH, Polled, Shape, names, segments
 from gatewayd.config.devices import UNGUARDED, WRITERS
+from gatewayd.config.durations import duration as format_duration
 from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
@@ -157,7 +158,7 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
         options.append(("encoder_cpr", cpr))
     if mode is not None:
         options.append(("mode", mode))
-    return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, tuple(options)))
+    return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, options=tuple(options)))
 
 
 def _deadman_warning(report: Report, node: MapNode, path: str, deadman: float) -> None:
@@ -408,8 +409,6 @@ _NUMBERS = ("gear_ratio", "wheel_radius", "track_width", "max_wheel_speed", "max
 
 def render_device(device: Device) -> dict[str, Any]:
     """A diff_drive or cia402_drive device as map YAML that parses back to an equal Device."""
-    from gatewayd.config.render import duration as format_duration
-
     protocol = device.protocol
     assert protocol is not None and protocol.kind in PROFILES
     diff = protocol.kind == "diff_drive"

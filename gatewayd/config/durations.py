@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from decimal import Decimal
 from fractions import Fraction
 
 from gatewayd.config.hints import Invalid
@@ -41,3 +42,16 @@ def parse_duration(value: object) -> float:
     if match["sign"] == "-" or seconds == 0:
         raise Invalid(f"duration {value.strip()} must be positive")
     return float(seconds)
+
+
+def duration(seconds: float) -> str:
+    """Duration text that parses back to exactly `seconds`: s from 1s, ms from 1ms, else us."""
+    exact = Decimal(repr(seconds))
+    if exact >= 1:
+        unit, factor = "s", 1
+    elif exact >= Decimal("0.001"):
+        unit, factor = "ms", 1000
+    else:
+        unit, factor = "us", 1_000_000
+    text = f"{format((exact * factor).normalize(), 'f')}{unit}"
+    return text if parse_duration(text) == seconds else f"{format(exact, 'f')}s"

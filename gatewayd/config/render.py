@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from decimal import Decimal
 from typing import Any
 
 import yaml
 
 from gatewayd.config.compat import element, numeric_prim
-from gatewayd.config.durations import parse_duration
+from gatewayd.config.durations import duration
 from gatewayd.model import (
     Array,
     Bus,
@@ -79,19 +78,6 @@ def render_map(config: Config) -> str:
         data["metrics"] = {"listen": config.metrics.listen}
     body = yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=10_000, allow_unicode=True)
     return HEADER + body
-
-
-def duration(seconds: float) -> str:
-    """Duration text that parses back to exactly `seconds`: s from 1s, ms from 1ms, else us."""
-    exact = Decimal(repr(seconds))
-    if exact >= 1:
-        unit, factor = "s", 1
-    elif exact >= Decimal("0.001"):
-        unit, factor = "ms", 1000
-    else:
-        unit, factor = "us", 1_000_000
-    text = f"{format((exact * factor).normalize(), 'f')}{unit}"
-    return text if parse_duration(text) == seconds else f"{format(exact, 'f')}s"
 
 
 def _gateway(gateway: GatewaySettings) -> dict[str, Any]:

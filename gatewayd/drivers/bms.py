@@ -2,7 +2,7 @@
 
 A BMS driver asks its registers every `cycle()` (one exchange at a time on the line, each bounded by the
 device's timeout) and publishes one consistent BatteryState-shaped set of values (keys = the field names of
-`gatewayd.config.serial_devices.bms_segment`) only once every reply of the poll arrived whole: never half a
+`gatewayd.protocols.bms.bms_segment`) only once every reply of the poll arrived whole: never half a
 poll, never half a frame. A `frames` device either prints on its own (each good record is published as it
 arrives; `cycle()` only notices silence) or is asked with its `request` text every cycle.
 
@@ -11,11 +11,8 @@ FrameError; a JBD error status -> DeviceError; the port failing -> TransportErro
 driver on it at once, so an exchange in flight fails without waiting for its timeout). Bytes from the line
 go through the protocol's deframer, which never raises, whatever arrives.
 
-Options (`DeviceProtocol.options`, checked by gatewayd/config/serial_devices.py): jbd/daly take `cells`,
-`temperatures`, `technology`, `overcurrent`, `design_capacity`, `location`, `serial_number`, `state_file`;
-frames takes `start`, `end`, `separator`, `checksum`, `checksum_separator`, `max_length`, `request` (text
-records), or `format: "binary"`, `start_hex`, `length`, `checksum`, `checksum_order` and `layout` (binary
-records: one (point key, offset, encoding, byte order, count) per field).
+Settings (`DeviceProtocol.settings`): a JBD or Daly device's `gatewayd.protocols.bms.BmsSettings`, a frames
+device's `gatewayd.protocols.frames.FramesSettings`, both parsed and checked with the map.
 The exchanges themselves are `gatewayd.drivers.serial_line.LineDriver`'s. About 500 lines: the three
 drivers share the BMS value assembly and the record conversions, and each is short.
 """
@@ -31,17 +28,14 @@ from typing import Any, NamedTuple
 import structlog
 
 from gatewayd.codecs import daly, jbd
-from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import (
     BinaryDeframer,
     BinaryField,
-    BinaryFormat,
     Deframer,
     FieldSpec,
     Kind,
     Malformed,
     TextDeframer,
-    TextFormat,
     decode_binary,
     decode_record,
 )
@@ -49,11 +43,12 @@ from gatewayd.drivers.energy import EnergyCounter, state_path
 from gatewayd.drivers.serial_line import LineDriver, SerialLine, Step
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
 from gatewayd.model import Array, Device, Direction, Field, Prim, Scalar, String, Value
+from gatewayd.protocols.bms import BmsSettings
+from gatewayd.protocols.frames import BinaryRecord, FramesSettings, TextRecord
 from gatewayd.types import SampleDriver, Sink
 
 log = structlog.get_logger()
 
-TECHNOLOGIES = ("unknown", "nimh", "lion", "lipo", "life", "nicd", "limn")  # sensor_msgs/BatteryState order
 # sensor_msgs/BatteryState constants
 STATUS_CHARGING, STATUS_DISCHARGING, STATUS_NOT_CHARGING, STATUS_FULL = 1, 2, 3, 4
 HEALTH_GOOD, HEALTH_OVERHEAT, HEALTH_OVERVOLTAGE, HEALTH_FAILURE, HEALTH_COLD = 1, 2, 4, 5, 6
@@ -103,15 +98,15 @@ class _BmsDriver(LineDriver):
 
     def __init__(self, line: SerialLine, device: Device, deframer: Deframer) -> None:
         super().__init__(line, device, deframer)
-        self.cells = _int(self.option("cells"), 1)
-        self.temperatures = _int(self.option("temperatures"), 1)
-        self._overcurrent = _float(self.option("overcurrent"))
-        self._design = _float(self.option("design_capacity"))
-        self._technology = TECHNOLOGIES.index(str(self.option("technology", "unknown")))
-        self._location = str(self.option("location", ""))
-        self._serial = self.option("serial_number")
-        state = self.option("state_file")
-        self.energy = EnergyCounter(state_path(device.name, state if isinstance(state, str) else None))
+        settings = bms_settings(device)
+        self.cells = settings.cells
+        self.temperatures = settings.temperatures
+        self._overcurrent = settings.overcurrent
+        self._design = settings.design_capacity
+        self._technology = settings.technology_code
+        self._location = settings.location or ""
+        self._serial = settings.serial_number
+        self.energy = EnergyCounter(state_path(device.name, settings.state_file))
         self._loaded = False
         self._protection = 0
         self._alarm = False
@@ -301,20 +296,23 @@ class FramesDriver(LineDriver):
     given."""
 
     def __init__(self, line: SerialLine, device: Device) -> None:
-        binary = _binary_format(device)
-        text = _text_format(device) if binary is None else None
-        deframer: Deframer = BinaryDeframer(binary) if binary is not None else TextDeframer(_text_format(device))
+        settings = device.protocol.settings if device.protocol is not None else None
+        if not isinstance(settings, FramesSettings):
+            raise TypeError(f"device {device.name}: a frames driver needs FramesSettings")
+        record = settings.record
+        text = record.format() if isinstance(record, TextRecord) else None
+        deframer: Deframer = BinaryDeframer(record.format()) if isinstance(record, BinaryRecord) else \
+            TextDeframer(record.format())
         super().__init__(line, device, deframer)
         self.fmt = text
-        request = self.option("request")
-        self._request = request.encode("latin-1") if isinstance(request, str) else None
+        self._request = settings.request.encode("latin-1") if settings.request is not None else None
         self._specs: list[FieldSpec] = []
         self._fields: list[tuple[str, Field, list[str]]] = []  # (point key, Field, its spec keys)
         for segment in device.segments:
             for f in segment.fields if segment.direction is Direction.TO_ROS else ():
                 if f.point is not None:
                     self._fields.append((f.point.key, f, self._add_specs(f) if text is not None else []))
-        self._layout = _binary_layout(device) if binary is not None else []
+        self._layout = _binary_layout(device)
         self.records = 0
         self.refused = 0  # records that passed framing but whose fields did not decode
         self._heard: float | None = None
@@ -393,14 +391,6 @@ class FramesDriver(LineDriver):
 # -- helpers -----------------------------------------------------------------------------------------------
 
 
-def _int(value: Value | None, default: int) -> int:
-    return value if isinstance(value, int) and not isinstance(value, bool) else default
-
-
-def _float(value: Value | None) -> float | None:
-    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
-
-
 def _sized(values: tuple[float, ...], n: int) -> tuple[float, ...]:
     """Exactly n values: cut, or padded with NaN (BatteryState's "unknown")."""
     return tuple(values[:n]) + (math.nan,) * (n - len(values))
@@ -436,47 +426,19 @@ def _health(protection: int) -> int:
     return HEALTH_FAILURE if protection else HEALTH_GOOD
 
 
-def _text_format(device: Device) -> TextFormat:
-    protocol = device.protocol
-
-    def text(name: str) -> bytes | None:
-        value = protocol.option(name) if protocol is not None else None
-        return value.encode("latin-1") if isinstance(value, str) else None
-
-    checksum = protocol.option("checksum") if protocol is not None else None
-    max_length = protocol.option("max_length", 512) if protocol is not None else 512
-    return TextFormat(
-        start=text("start") or b"", end=text("end") or b"\n", separator=text("separator"),
-        checksum=CHECKSUMS[checksum] if isinstance(checksum, str) else None,
-        checksum_separator=text("checksum_separator"),
-        max_length=max_length if isinstance(max_length, int) else 512,
-    )
+def _binary_layout(device: Device) -> tuple[BinaryField, ...]:
+    """Where each field of a binary record lies (empty for a text record)."""
+    settings = device.protocol.settings if device.protocol is not None else None
+    record = settings.record if isinstance(settings, FramesSettings) else None
+    return record.layout if isinstance(record, BinaryRecord) else ()
 
 
-def _binary_format(device: Device) -> BinaryFormat | None:
-    protocol = device.protocol
-    if protocol is None or protocol.option("format") != "binary":
-        return None
-    start, length = protocol.option("start_hex"), protocol.option("length")
-    checksum, order = protocol.option("checksum"), protocol.option("checksum_order", "big")
-    return BinaryFormat(
-        start=bytes.fromhex(start) if isinstance(start, str) else b"",
-        length=length if isinstance(length, int) else 0,
-        checksum=CHECKSUMS[checksum] if isinstance(checksum, str) else None,
-        checksum_order=order if isinstance(order, str) else "big",
-    )
-
-
-def _binary_layout(device: Device) -> list[BinaryField]:
-    """The binary fields from the `layout` option: (point key, offset, encoding, byte order, count) each."""
-    layout = device.protocol.option("layout", ()) if device.protocol is not None else ()
-    out = []
-    for entry in layout if isinstance(layout, tuple) else ():
-        if isinstance(entry, tuple) and len(entry) == 5:
-            key, offset, encoding, order, count = entry
-            if isinstance(offset, int) and isinstance(count, int):
-                out.append(BinaryField(str(key), offset, str(encoding), str(order), count))
-    return out
+def bms_settings(device: Device) -> BmsSettings:
+    """A JBD or Daly device's settings (parsed with the map)."""
+    settings = device.protocol.settings if device.protocol is not None else None
+    if not isinstance(settings, BmsSettings):
+        raise TypeError(f"device {device.name}: a BMS driver needs BmsSettings")
+    return settings
 
 
 def _field_value(f: Field, raws: list[float | int | bool | str]) -> Value:

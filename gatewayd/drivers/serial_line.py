@@ -207,10 +207,6 @@ class LineDriver:
         self.corrupt = 0  # exchanges that got only corrupt or undecodable replies
         self.stray = 0  # good frames nobody asked for
 
-    def option(self, name: str, default: Value | None = None) -> Value | None:
-        """One of the device's protocol options."""
-        return self._device.protocol.option(name, default) if self._device.protocol else default
-
     async def start(self, sink: Sink) -> None:
         """Listen on the line (which must be open) and publish through `sink` from now on."""
         if not self._line.up:
