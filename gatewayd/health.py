@@ -59,7 +59,7 @@ ENUMS: dict[str, tuple[str, ...]] = {
 }
 # How a member's value is spelled as a key-value: int, float (C's %g), bool, string, hex, or an ENUMS name.
 FORMATS = {"state": "quality", "deadman": "deadman", "link": "link", "protection_bits": "hex", "fault": "hex"}
-HIDDEN = frozenset({"level", "message"})  # the DiagnosticStatus's own level and message
+HIDDEN = frozenset({"level", "message", "hardware_id"})  # the DiagnosticStatus's own fields
 TEXT = 100  # characters of a message or last error
 
 _U8, _U16, _U64, _F32 = Scalar(Prim.USINT), Scalar(Prim.UINT), Scalar(Prim.ULINT), Scalar(Prim.REAL)
@@ -80,7 +80,8 @@ _DEVICE_HEAD = (("level", _U8), ("state", _U8), ("deadman", _U8), ("segments_fai
                 ("poll_ms", _F32), ("period_ms", _F32), ("latency_ms", _F32),
                 *_counters("polls", "errors", "timeouts", "device_errors", "overruns", "commands", "clamped",
                            "refused", "reconnects", "deadman_firings"))
-_DEVICE_TAIL = (("last_error", String(TEXT)), ("message", String(TEXT)))
+# The running map's hardware_id, not the one the node was generated from (a port may change, not the layout).
+_DEVICE_TAIL = (("last_error", String(TEXT)), ("message", String(TEXT)), ("hardware_id", String(TEXT)))
 _SERIAL_DEVICE = _counters("requests", "corrupt_replies", "bad_frames", "stray_frames")
 _DEVICE_KINDS: dict[str, tuple[tuple[str, CType], ...]] = {
     "modbus": _counters("unit_timeouts", "unit_exceptions"),
@@ -128,8 +129,8 @@ class Entry:
     def struct(self) -> StructType:
         """The struct type of this entry's member (one per kind, and per set of drives)."""
         if self.bus:
-            return StructType(f"gatewayd_health_bus_{self.kind}", _members(*_BUS_HEAD, *_BUS_KINDS[self.kind],
-                                                                           ("message", String(TEXT))))
+            return StructType(f"gatewayd_health_bus_{self.kind}", _members(
+                *_BUS_HEAD, *_BUS_KINDS[self.kind], ("message", String(TEXT)), ("hardware_id", String(TEXT))))
         drives = tuple((role, DRIVE) for role in self.roles)
         suffix = "".join(f"_{role}" for role in self.roles)
         return StructType(f"gatewayd_health_{self.kind}{suffix}",
@@ -186,8 +187,9 @@ def _bus_kind(bus: Bus) -> str:
 
 
 def _device_entry(config: Config, device: Device) -> Entry:
-    bus = config.bus(device.bus)
-    port = f"{bus.name} ({where(bus)})"
+    buses = {b.name: b for b in config.buses}
+    bus = buses.get(device.bus)
+    port = f"{bus.name} ({where(bus)})" if bus is not None else device.bus  # (a model built without its buses)
     kind = device.protocol.kind if device.protocol is not None else "modbus"
     if kind == "modbus":
         return Entry(device.name, kind, f"unit {device.unit_id} on {port}", unit=device.unit_id)
@@ -235,7 +237,7 @@ def _device_values(e: Entry, d: Mapping[str, Any], traffic: Mapping[str, Any]) -
         message += f"; {len(failed)} segment(s) failed: {failed[0][0]}: {_text(failed[0][1])}"
     if deadman == ENUMS["deadman"].index("fired"):
         message += "; deadman fired, safe values held"
-    v: dict[str, Value] = {"level": level, "state": int(state), "deadman": deadman,
+    v: dict[str, Value] = {"level": level, "state": int(state), "deadman": deadman, "hardware_id": _text(e.hardware_id),
                            "segments_failed": min(len(failed), 255), "last_error": last_error,
                            "message": _text(message)}
     for name in ("poll_ms", "period_ms", "latency_ms"):
@@ -270,7 +272,7 @@ def _bus_values(e: Entry, b: Mapping[str, Any], uptime: float) -> dict[str, Valu
         link, level, message = 2, ERROR, "down"
         if traffic.get("last_error"):
             message += f": {_text(traffic.get('last_error'))}"
-    v: dict[str, Value] = {"level": level, "link": link, "message": _text(message),
+    v: dict[str, Value] = {"level": level, "link": link, "message": _text(message), "hardware_id": _text(e.hardware_id),
                            "last_error": _text(traffic.get("last_error")),
                            "timeouts": _total(traffic.get("timeouts")), "exceptions": _total(traffic.get("exceptions"))}
     if e.kind == "serial":  # bytes on the busier wire over the time since start: the UART's utilisation
@@ -398,13 +400,14 @@ def diagnostics(plan: HealthPlan, values: Mapping[str, Value] | None, problem: s
         if problem:
             level, message = STALE, problem
         kvs = [{"key": key, "value": spell(_get(mine, key), fmt)} for key, _, fmt in leaves(e.struct())]
-        out.append(_status(e, min(level, STALE), message, kvs, octet))
+        out.append(_status(e, min(level, STALE), message, kvs, octet, str(mine.get("hardware_id") or "")))
     return out
 
 
-def _status(e: Entry, level: int, message: str, kvs: list[dict[str, str]],
-            octet: Callable[[int], object]) -> dict[str, Any]:
-    return {"level": octet(level), "name": e.name, "message": message, "hardware_id": e.hardware_id,
+def _status(e: Entry, level: int, message: str, kvs: list[dict[str, str]], octet: Callable[[int], object],
+            hardware_id: str = "") -> dict[str, Any]:
+    """A DiagnosticStatus dict; the hardware_id the daemon wrote, else the plan's (no picture)."""
+    return {"level": octet(level), "name": e.name, "message": message, "hardware_id": hardware_id or e.hardware_id,
             "values": kvs}
 
 

@@ -23,12 +23,14 @@ from typing import Any
 import pytest
 import yaml
 
+from gatewayd import health
 from gatewayd.codegen.header import render_header
 from gatewayd.codegen.ros1 import render_ros1
 from gatewayd.config import loads
 from gatewayd.model import Encoding, Register, Table
 from gatewayd.shm.client import unlink
 from gatewayd.shm.layout import layout_of
+from gatewayd.shm.peer import Peer
 from tests import cpeer
 from tests.rig import Rig, until
 from tools.sim.bms import Battery, BmsSim
@@ -58,6 +60,7 @@ U = f"{os.getpid()}"  # segment names are baked into the built node, so one suff
 MAP = """
 gateway:
   shm: {{mode: "0660", group: null, lock_timeout: 50ms}}
+  health: {{segment: r1health_@U@, period: 200ms}}
 buses:
   plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
   bms_uart: {{kind: serial, device: "{bms}", timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
@@ -311,12 +314,15 @@ async def system(tmp_path: Path, plc: SimServer, built: dict[str, Any], ros: dic
     """gatewayd on the simulators, then the generated node (the documented start order)."""
     link = tmp_path / "ttyBMS"
     rig = Rig(tmp_path, MAP, plc=plc.port, bms=link)
-    async with BmsSim("jbd", link, Battery(cells=4, temperatures=2)), rig:
-        node = Node(built, ros)
-        try:
-            yield rig, node
-        finally:
-            node.stop()
+    try:
+        async with BmsSim("jbd", link, Battery(cells=4, temperatures=2)), rig:
+            node = Node(built, ros)
+            try:
+                yield rig, node
+            finally:
+                node.stop()
+    finally:
+        unlink(f"r1health_{U}")  # gatewayd's own segment: not among the map's, which the rig removes
 
 
 @pytest.mark.timeout(120)
@@ -447,6 +453,57 @@ async def test_a_lost_device_shows_in_diagnostics_and_stops_the_samples(
     assert values["quality"] == "COMM_LOST" and seq == _seg(rig, "r1state")["seq"]
     with pytest.raises(AssertionError, match="nothing in"):
         await echo(ros, f"/r1state_{U}", timeout=3.0)  # not latched, and nothing new to publish
+    assert node.proc.poll() is None, node.log()
+
+
+async def _health_of(env: dict[str, str], want: dict[str, str], timeout: float = 15.0) -> dict[str, Any]:
+    """The statuses of the first /diagnostics array whose device and bus statuses have the wanted messages."""
+    deadline = time.monotonic() + timeout
+    while True:
+        array = await echo(env, "/diagnostics")
+        statuses = {s["name"]: s for s in array["status"]}
+        if all(statuses.get(name, {}).get("message", "").startswith(text) for name, text in want.items()):
+            return statuses
+        assert time.monotonic() < deadline, f"no /diagnostics with {want}: last {statuses}"
+
+
+@pytest.mark.timeout(120)
+async def test_device_and_bus_health_on_diagnostics_while_the_plc_dies_and_returns(
+    plc: SimServer, system: Any, built: dict[str, Any], ros: dict[str, str]
+) -> None:
+    """/diagnostics has one status per device and per bus from the health segment: OK, then ERROR with the
+    reason while the PLC simulator is gone, then OK again; names, keys and spellings are gatewayd.health's."""
+    _, node = system
+    plan = health.plan_of(built["config"])
+    assert plan is not None
+    statuses = await _health_of(ros, {"gatewayd/conveyor": "GOOD", "gatewayd/bus/plc": "up"})
+    conveyor, bus = statuses["gatewayd/conveyor"], statuses["gatewayd/bus/plc"]
+    assert conveyor["level"] == health.OK and bus["level"] == health.OK
+    assert conveyor["hardware_id"] == f"unit 1 on plc (127.0.0.1:{plc.port})"  # the running map's port
+    assert bus["hardware_id"] == f"127.0.0.1:{plc.port}"
+    assert statuses["gatewayd/bms"]["hardware_id"].startswith("jbd on bms_uart (")
+    # The C++ spells every key as gatewayd.health does (the same picture read here through a peer).
+    picture = Peer(plan.segment.name, layout_of(plan.segment)).read()
+    python = {s["name"]: s for s in health.diagnostics(plan, picture.values)}
+    for name in ("gatewayd/conveyor", "gatewayd/bms", "gatewayd/bus/plc", "gatewayd/bus/bms_uart"):
+        assert [kv["key"] for kv in statuses[name]["values"]] == [kv["key"] for kv in python[name]["values"]]
+    values = {kv["key"]: kv["value"] for kv in conveyor["values"]}
+    assert values["state"] == "GOOD" and values["poll_ms"] == "50" and values["deadman"] in ("unarmed", "armed")
+    assert {kv["key"]: kv["value"] for kv in statuses["gatewayd/bms"]["values"]}["protection_bits"] == "0x0000"
+
+    await plc.stop()
+    statuses = await _health_of(ros, {"gatewayd/conveyor": "COMM_LOST", "gatewayd/bus/plc": "down"})
+    conveyor = statuses["gatewayd/conveyor"]
+    assert conveyor["level"] == health.ERROR and statuses["gatewayd/bus/plc"]["level"] == health.ERROR
+    reason = {kv["key"]: kv["value"] for kv in conveyor["values"]}["last_error"]
+    assert reason and conveyor["message"] == f"COMM_LOST: {reason}", conveyor
+    assert statuses["gatewayd/bms"]["level"] == health.OK  # the other devices are not touched
+
+    await plc.start()
+    statuses = await _health_of(ros, {"gatewayd/conveyor": "GOOD", "gatewayd/bus/plc": "up"})
+    values = {kv["key"]: kv["value"] for kv in statuses["gatewayd/conveyor"]["values"]}
+    assert statuses["gatewayd/conveyor"]["level"] == health.OK and int(values["errors"]) > 0
+    assert int({kv["key"]: kv["value"] for kv in statuses["gatewayd/bus/plc"]["values"]}["reconnects"]) >= 1
     assert node.proc.poll() is None, node.log()
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 
+from gatewayd import health
 from gatewayd.model import C_KEYWORDS, Array, Config, CType, Scalar, String, StructType, Time, type_name
 from gatewayd.model import Segment as SegmentSpec
 from gatewayd.shm.layout import Layout, layout_of, struct_slots
@@ -54,10 +55,19 @@ def render_header(config: Config) -> str:
     ]
     for struct_type in _struct_types(config):
         out.append(_render_struct_type(struct_type))
-    for device, segment in config.segments():
-        out.append(_render_segment(segment, layout_of(segment), device.name))
+    for owner, segment in segments(config):
+        out.append(_render_segment(segment, layout_of(segment), owner))
     out.append(f"#endif /* {GUARD} */")
     return "\n".join(out) + "\n"
+
+
+def segments(config: Config) -> list[tuple[str, SegmentSpec]]:
+    """Every segment with its owner's name, in map order, then the health segment (owned by gatewayd itself)."""
+    out = [(device.name, segment) for device, segment in config.segments()]
+    plan = health.plan_of(config)
+    if plan is not None:
+        out.append(("gatewayd (health)", plan.segment))
+    return out
 
 
 def macro_prefix(segment_name: str) -> str:
@@ -137,12 +147,12 @@ def _struct_types(config: Config) -> list[StructType]:
     """Every named struct type the map declares or uses, each once, every one after the types it contains."""
     seen: dict[str, StructType] = {}
     roots: list[CType] = list(config.types)
-    roots += [f.type for _, s in config.segments() for f in s.fields]
+    roots += [f.type for _, s in segments(config) for f in s.fields]
     for root in roots:
         for t in _post_order(root):
             if seen.setdefault(t.name, t) != t:
                 raise ValueError(f"two different struct types are both named {t.name!r}")
-    clash = seen.keys() & {s.name for _, s in config.segments()}
+    clash = seen.keys() & {s.name for _, s in segments(config)}
     if clash:
         raise ValueError(f"{sorted(clash)[0]!r} names both a struct type and a segment: C has one struct namespace")
     return list(seen.values())
