@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gatewayd.config import can_dbc, validate
-from gatewayd.config.can_dbc import signal_prim
+from gatewayd.config import validate
 from gatewayd.model import Config, Direction, OnRange, Point, Prim, Scalar
+from gatewayd.protocols import dbc as can_dbc
+from gatewayd.protocols.dbc import signal_prim
 
 DBC = Path(__file__).parent / "data" / "charger.dbc"
 
@@ -61,8 +62,11 @@ def test_the_issue_form_loads(write_map: Callable[[str], Path]) -> None:
     config = load_ok(write_map(ISSUE_FORM))
     device = config.device("charger")
     assert device.protocol is not None and device.protocol.kind == "dbc"
-    dbc = device.protocol.option("dbc")
-    assert isinstance(dbc, str) and Path(dbc).is_absolute() and Path(dbc).read_bytes() == DBC.read_bytes()
+    settings = device.protocol.settings
+    assert isinstance(settings, can_dbc.DbcSettings)
+    dbc = settings.path
+    assert Path(dbc).is_absolute() and Path(dbc).read_bytes() == DBC.read_bytes()
+    assert set(settings.messages) == {"ChargerStatus", "ChargerControl", "ChargerInfo", "ElconStatus"}  # compiled once
     state, cmd = device.segments
     assert (state.direction, state.stale_after, state.ros) == (Direction.TO_ROS, 1.0, None)
     assert [f.name for f in state.fields] == ["OutputVoltage", "OutputCurrent", "Temperature", "State", "Fault",

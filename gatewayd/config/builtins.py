@@ -1,7 +1,7 @@
 """The device kinds built into gatewayd that a map names like a profile: `protocol: jbd|daly|frames` on a serial
 bus, `profile: diff_drive|cia402_drive` on a canopen bus, `dbc:` on a can bus — for `gatewayctl profiles`.
 
-Their keys are the parsers' own lists (config/serial_devices.py, config/can_devices.py, config/can_dbc.py), so
+Their keys are the parsers' own lists (config/serial_devices.py, config/can_devices.py, protocols/dbc.py), so
 the listing cannot drift from what a map may say. The segments a kind generates are shown by parsing a small
 example device through the real loader: the names, directions, ROS types and fields are the ones a map with
 those settings gets. `frames` and `dbc` devices take their segments from the map (and the DBC file), so they
@@ -13,8 +13,9 @@ from __future__ import annotations
 import textwrap
 from dataclasses import dataclass
 
-from gatewayd.config import can_dbc, can_devices, loads, serial_devices
+from gatewayd.config import can_devices, loads, serial_devices
 from gatewayd.model import Config, Device, Segment, type_name
+from gatewayd.protocols import dbc
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +55,7 @@ KINDS: tuple[BuiltinKind, ...] = (
                 "mode, deadman and quick stop", can_devices.SINGLE_KEYS, "docs/devices/canopen.md",
                 example="{bus: can0, profile: cia402_drive, node: 2}"),
     BuiltinKind("dbc", "dbc: FILE", "can", "raw CAN frames described by a DBC file (chargers, BMSs, sensors), "
-                "signals as fields, commands sent cyclically", can_dbc.DEVICE_KEYS, "docs/devices/can_dbc.md",
+                "signals as fields, commands sent cyclically", dbc.DEVICE_KEYS, "docs/devices/can_dbc.md",
                 segments_from="the map's `segments:` (messages and signals of the DBC file)"),
 )
 

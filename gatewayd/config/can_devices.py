@@ -42,6 +42,7 @@ from gatewayd.config.reading import (
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment, Value
+from gatewayd.protocols import dbc
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
@@ -99,12 +100,7 @@ def parse_can_device(
 
 
 def _dbc(report: Report, name: str, node: MapNode, path: str, context: Context) -> Device | None:
-    try:
-        from gatewayd.config import can_dbc
-    except ImportError:
-        report.error(node, path, "devices on CAN buses with a DBC file are not supported yet")
-        return None
-    return can_dbc.parse_dbc_device(report, name, node, path, context)
+    return dbc.parse_dbc_device(report, name, node, path, context)
 
 
 def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: str, context: Context

@@ -88,7 +88,7 @@ def render_device(device: Device) -> dict[str, Any]:
 
 # protocol kind -> the config module that writes such a device back
 _RENDERERS = {
-    "dbc": "gatewayd.config.can_dbc",
+    "dbc": "gatewayd.protocols.dbc",
     "jbd": "gatewayd.config.serial_devices",
     "daly": "gatewayd.config.serial_devices",
     "frames": "gatewayd.config.serial_devices",

@@ -26,10 +26,11 @@ from typing import Any
 import can
 import structlog
 
-from gatewayd.codecs.dbc import MessageCodec, compile_message
+from gatewayd.codecs.dbc import MessageCodec
 from gatewayd.drivers.canio import BatchSink, CanLink
 from gatewayd.errors import EncodeError, FrameError, GatewayError, TransportError
 from gatewayd.model import CanBus, Device, Direction, Field, Quality, Result, Segment, Value
+from gatewayd.protocols.dbc import DbcSettings
 from gatewayd.types import Sink
 
 log = structlog.get_logger()
@@ -41,21 +42,6 @@ Receiver = Callable[[can.Message], None]
 def route_key(frame_id: int, extended: bool) -> int:
     """The dispatch key of a frame: its id, with bit 31 set for an extended id."""
     return frame_id | EXTENDED if extended else frame_id
-
-
-def load_codecs(path: str) -> dict[str, MessageCodec]:
-    """Every message of a DBC file, compiled; GatewayError if the file cannot be read any more."""
-    from cantools.database import load_file
-    from cantools.database.can import Database
-    from cantools.database.errors import Error
-
-    try:
-        db = load_file(path, database_format="dbc", strict=True)
-    except (OSError, Error) as exc:
-        raise GatewayError(f"cannot load DBC file {path}: {exc}") from exc
-    if not isinstance(db, Database):  # pragma: no cover - database_format="dbc" loads a CAN database
-        raise GatewayError(f"{path} is not a CAN database")
-    return {m.name: compile_message(m) for m in db.messages}
 
 
 class DbcBus:
@@ -163,11 +149,10 @@ class DbcDevice:
     def __init__(self, device: Device, bus: DbcBus) -> None:
         self.device = device
         self._bus = bus
-        path = device.protocol.option("dbc") if device.protocol is not None else None
-        if not isinstance(path, str):
+        settings = device.protocol.settings if device.protocol is not None else None
+        if not isinstance(settings, DbcSettings):
             raise GatewayError(f"device {device.name} has no DBC file")
-        self._path = path
-        self._codecs: dict[str, MessageCodec] = {}
+        self._codecs: Mapping[str, MessageCodec] = settings.messages
         self._receivers: list[tuple[int, Receiver]] = []
         self._out: dict[str, _Outgoing] = {}
         self._sink: Sink | None = None
@@ -185,8 +170,6 @@ class DbcDevice:
     async def start(self, sink: Sink) -> None:
         """Compile the DBC's messages and start receiving; command segments send once commanded."""
         await self.close()
-        if not self._codecs:
-            self._codecs = load_codecs(self._path)
         self._batch = BatchSink(sink, self._bus.link)  # a burst's frames of one message: one publish
         sink = self._sink = self._batch
         self._lost = None
@@ -211,7 +194,7 @@ class DbcDevice:
     def _codec(self, name: str) -> MessageCodec:
         codec = self._codecs.get(name)
         if codec is None:
-            raise GatewayError(f"DBC file {self._path} no longer has message {name}")
+            raise GatewayError(f"device {self.device.name}: the DBC file has no message {name}")
         return codec
 
     def _receiver(self, codec: MessageCodec, sink: Sink) -> Receiver:

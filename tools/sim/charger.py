@@ -29,8 +29,8 @@ from pathlib import Path
 import can
 
 from gatewayd.codecs.dbc import MessageCodec
-from gatewayd.drivers.can_dbc import load_codecs
 from gatewayd.model import Value
+from gatewayd.protocols.dbc import load_codecs
 
 DBC = Path(__file__).resolve().parent.parent.parent / "tests" / "data" / "charger.dbc"
 CONTROL_TIMEOUT = 0.5

@@ -1,4 +1,5 @@
-"""Devices on `kind: can` buses: a DBC file, and segments made of its messages (one field per signal).
+"""The DBC protocol: devices on `kind: can` buses, a DBC file, and segments made of its messages (one field per
+signal); its settings (`DbcSettings`: the file and its compiled messages), its keys and its `--expand` form.
 
     charger:
       bus: can1
@@ -7,12 +8,12 @@
         charger_state: {direction: to_ros, messages: [ChargerStatus], stale_after: 1s}
         charger_cmd:   {direction: to_device, messages: [ChargerControl], cycle: 100ms}
 
-The DBC is loaded with cantools here, once, so a missing file, a syntax error or an unknown message name is a
-located map error. Each signal becomes a field named after it, of a C type chosen from its length, sign and
-scaling (`signal_prim`), with the DBC's unit and min/max; its point is `Message.Signal`, and the driver
-applies the DBC's scale and offset. `signals:` overrides a signal's field name, type, safe value or range
-rule. A command field's safe value defaults to the DBC's `GenSigStartValue` where the DBC gives one; a
-segment's `cycle` to the DBC's `GenMsgCycleTime`; a state segment's `stale_after` to three cycle times.
+The DBC is loaded with cantools here, once (the driver takes the messages compiled here), so a missing file, a
+syntax error or an unknown message name is a located map error. Each signal becomes a field named after it, of a C
+type chosen from its length, sign and scaling (`signal_prim`), with the DBC's unit and min/max; its point is
+`Message.Signal`, and the driver applies the DBC's scale and offset. `signals:` overrides a signal's field name,
+type, safe value or range rule. A command field's safe value defaults to the DBC's `GenSigStartValue` where the DBC
+gives one; a segment's `cycle` to the DBC's `GenMsgCycleTime`; a state segment's `stale_after` to three cycle times.
 
 Above the 400-line budget on purpose: the device, its segments, the overrides and the signal typing are one
 section of the map and are read together; the signal typing (bottom) is pure and could move out first.
@@ -22,11 +23,12 @@ Every key is documented in docs/devices/can_dbc.md.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gatewayd.codecs.dbc import MessageCodec, compile_message
 from gatewayd.config.devices import parse_settings
 from gatewayd.config.durations import duration
 from gatewayd.config.hints import did_you_mean
@@ -47,6 +49,7 @@ from gatewayd.config.rosmap import parse_ros
 from gatewayd.config.structs import get_type
 from gatewayd.config.values import safe_value
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
+from gatewayd.errors import GatewayError
 from gatewayd.model import (
     C_KEYWORDS,
     Device,
@@ -82,6 +85,31 @@ _NUMERIC = frozenset((*_INTS, Prim.BOOL, Prim.REAL, Prim.LREAL, Prim.BYTE))
 MIN_CYCLE = 0.001
 
 
+@dataclass(frozen=True, slots=True)
+class DbcSettings:
+    """A DBC device's file (absolute) and every message of it, compiled once when the map is read. Two devices
+    with the same file are equal (the compiled messages follow from it)."""
+
+    path: str
+    messages: Mapping[str, MessageCodec] = field(default_factory=dict, compare=False, repr=False)
+
+
+def load_codecs(path: str) -> dict[str, MessageCodec]:
+    """Every message of a DBC file, compiled (for the simulators); GatewayError if it cannot be loaded."""
+    # cantools here, not at module import: only maps with raw-CAN devices pay for it
+    from cantools.database import load_file
+    from cantools.database.can import Database
+    from cantools.database.errors import Error
+
+    try:
+        db = load_file(path, database_format="dbc", strict=True)
+    except (OSError, Error) as exc:
+        raise GatewayError(f"cannot load DBC file {path}: {exc}") from exc
+    if not isinstance(db, Database):  # pragma: no cover - database_format="dbc" loads a CAN database
+        raise GatewayError(f"{path} is not a CAN database")
+    return {m.name: compile_message(m) for m in db.messages}
+
+
 def parse_dbc_device(report: Report, name: str, node: MapNode, path: str, context: Context) -> Device | None:
     """The Device of a map entry on a `kind: can` bus, or None when it is wrong (every mistake recorded)."""
     check_keys(report, node, path, DEVICE_KEYS)
@@ -97,7 +125,8 @@ def parse_dbc_device(report: Report, name: str, node: MapNode, path: str, contex
     poll = settings.poll
     if value_of(report, node, "poll", path) is None:  # commands are looked at every poll: as often as sent
         poll = min([poll, *(s.cycle for s in segments if s.cycle is not None)])
-    protocol = DeviceProtocol("dbc", options=(("dbc", str(dbc_path)),))
+    codecs = {m.name: compile_message(m) for m in db.messages}
+    protocol = DeviceProtocol("dbc", DbcSettings(str(dbc_path), codecs))
     return Device(name, settings.bus, 0, poll, segments, protocol=protocol)
 
 
@@ -530,8 +559,8 @@ def _initial(signal: Any, prim: Prim, lo: float | None, hi: float | None) -> Val
 def render_device(device: Device) -> dict[str, Any]:
     """A DBC device as map keys that parse back to an equal Device: every field as an explicit override (its
     name, type, and for commands its safe value and range rule), the DBC by its absolute path."""
-    assert device.protocol is not None and device.protocol.kind == "dbc"
-    out: dict[str, Any] = {"bus": device.bus, "dbc": device.protocol.option("dbc"), "poll": duration(device.poll)}
+    assert device.protocol is not None and isinstance(device.protocol.settings, DbcSettings)
+    out: dict[str, Any] = {"bus": device.bus, "dbc": device.protocol.settings.path, "poll": duration(device.poll)}
     segments: dict[str, Any] = {}
     for segment in device.segments:
         entry: dict[str, Any] = {"direction": segment.direction.value,
