@@ -376,6 +376,23 @@ def spell(value: Value, fmt: str) -> str:
     return str(value)
 
 
+def silent_after(plan: HealthPlan) -> float:
+    """Seconds without a write after which the daemon counts as gone (it writes every period)."""
+    return round(3 * plan.period + 1.0, 6)
+
+
+def problem_of(quality: Quality, written: bool, silent_s: float, limit: float) -> str | None:
+    """Why a health picture is not current (None: it is), as the generated ROS 1 node also says it: none written
+    yet, the daemon stopped (COMM_LOST at its stop), or silent for longer than `limit` seconds."""
+    if not written:
+        return "no health picture from gatewayd yet"
+    if quality is Quality.COMM_LOST:
+        return "gatewayd stopped"
+    if silent_s > limit:
+        return f"gatewayd silent for {silent_s:.1f} s"
+    return None
+
+
 def _get(values: Mapping[str, Value], key: str) -> Value:
     value: Value = values
     for part in key.split("."):
@@ -412,4 +429,5 @@ def _status(e: Entry, level: int, message: str, kvs: list[dict[str, str]], octet
 
 
 __all__ = ["DRIVE", "ENUMS", "ERROR", "FORMATS", "HIDDEN", "OK", "STALE", "WARN", "Entry", "HealthPlan",
-           "diagnostics", "format_of", "leaves", "plan_from", "plan_of", "segment_names", "spell", "values", "where"]
+           "diagnostics", "format_of", "leaves", "plan_from", "plan_of", "problem_of", "segment_names", "silent_after",
+           "spell", "values", "where"]

@@ -23,7 +23,7 @@ import re
 from importlib import resources
 from pathlib import Path
 
-from gatewayd import __version__
+from gatewayd import __version__, health
 from gatewayd.model import Array, Config, CType, Device, Scalar, Segment, String, StructType, Time
 from gatewayd.ros import msgdefs
 from gatewayd.ros.convert import Binding, Carry, Kind
@@ -120,6 +120,7 @@ def _bindings(config: Config, resolved: list[tuple[Device, Segment, Resolved]], 
     for device, segment, r in resolved:
         lines.append(f"    {_py_binding(binding(device, segment, r, msgs))},")
     lines += [")", ""]
+    lines += _health_binding(config)
     body = "\n".join(lines)
     used = [n for n in _MODEL_NAMES if re.search(rf"\b{n}[(.]", body)]
     head = [
@@ -127,6 +128,7 @@ def _bindings(config: Config, resolved: list[tuple[Device, Segment, Resolved]], 
         'do not edit (regenerate when the map changes)."""',
         "",
         f"from gatewayd.model import {', '.join(used)}",
+        "from gatewayd.health import Entry, plan_from",
         "from gatewayd.ros.convert import Binding, Carry",
         "",
     ]
@@ -135,6 +137,16 @@ def _bindings(config: Config, resolved: list[tuple[Device, Segment, Resolved]], 
 
 _MODEL_NAMES = ("Array", "Direction", "Field", "Member", "Prim", "RosQos", "Scalar", "Segment", "String", "StructType",
                 "Time")
+
+
+def _health_binding(config: Config) -> list[str]:
+    """HEALTH: the health segment's plan (None when the map turns it off) and its layout hash."""
+    plan = health.plan_of(config)
+    if plan is None:
+        return ["HEALTH = None", "HEALTH_HASH = 0", ""]
+    entries = "".join(f"\n        {e!r}," for e in plan.entries)
+    return [f"HEALTH = plan_from(\n    {plan.segment.name!r},\n    {plan.period!r},\n    ({entries}\n    ),\n)",
+            f"HEALTH_HASH = 0x{layout_of(plan.segment).hash:016x}", ""]
 
 
 def binding(device: Device, segment: Segment, r: Resolved, msgs: str) -> Binding:
