@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 from typing import Any
 
@@ -43,3 +44,63 @@ async def _once(path: str, line: bytes) -> dict[str, Any]:
         writer.close()
     reply: dict[str, Any] = json.loads(answer)
     return reply
+
+
+STREAM_LIMIT = 4 * 1024 * 1024  # bytes of one line of a streamed reply (a capture sends 1,024 frames a line)
+
+
+class ReplyStream:
+    """A streamed reply (a capture) after its first line: the next lines one by one, `stop` to end it early."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._reader = reader
+        self._writer = writer
+
+    async def next(self) -> dict[str, Any] | None:
+        """The next line as an object; None when the daemon closed the connection (raises OSError, ValueError)."""
+        line = await self._reader.readline()
+        if not line:
+            return None
+        reply: dict[str, Any] = json.loads(line)
+        return reply
+
+    def stop(self) -> None:
+        """Ask the daemon to end the stream (anything sent does); its last line still comes."""
+        with contextlib.suppress(ConnectionError, RuntimeError):  # gone already: `next` returns None
+            self._writer.write(b'{"cmd": "stop"}\n')
+
+    def close(self) -> None:
+        """Close the connection (the daemon ends the stream if it was still running)."""
+        self._writer.close()
+
+
+async def open_stream(path: str, cmd: str, timeout: float = 2.0, **args: Any) -> tuple[dict[str, Any], ReplyStream]:
+    """Send one command answered by a stream: its first line (an acknowledgement or an error) within `timeout`,
+    and the stream (close it). Raises like `request`."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    line = json.dumps({"cmd": cmd, **args}).encode() + b"\n"
+    while True:
+        try:
+            async with asyncio.timeout_at(deadline):
+                return await _open_stream(path, line)
+        except (ConnectionResetError, BrokenPipeError, BlockingIOError) as exc:
+            if loop.time() + RETRY >= deadline:
+                raise ControlBusy(f"{path}: the daemon's queue of clients stayed full ({exc})") from exc
+        await asyncio.sleep(RETRY)
+
+
+async def _open_stream(path: str, line: bytes) -> tuple[dict[str, Any], ReplyStream]:
+    reader, writer = await asyncio.open_unix_connection(path, limit=STREAM_LIMIT)
+    stream = ReplyStream(reader, writer)
+    try:
+        writer.write(line)
+        await writer.drain()
+        first = await stream.next()
+    except BaseException:
+        writer.close()
+        raise
+    if first is None:
+        writer.close()
+        raise ConnectionResetError(f"{path}: the daemon closed the connection without an answer")
+    return first, stream

@@ -1,7 +1,7 @@
 """`gatewayctl`: the technician's tool — validate, header, codegen, dump, status, write, clean, doctor, profiles.
 
 Each command is a function `(args) -> int` so tests run them in-process. `dump`, `write` and `clean` use the
-segments directly and work while the daemon is hung or down; only `status` needs the control socket.
+segments directly and work while the daemon is hung or down; only `status` and `capture` need the control socket.
 """
 
 from __future__ import annotations
@@ -219,6 +219,25 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_capture(args: argparse.Namespace) -> int:
+    """Capture a bus's traffic from the running daemon into a file (CAN: .asc/.log; Modbus, UART: a hex log)."""
+    from gatewayd.ctl.capture import capture  # python-can only for this command
+
+    socket = args.socket if args.socket is not None else _load(args).gateway.control_socket
+    return asyncio.run(capture(socket, args.bus, args.seconds, Path(args.output)))
+
+
+def _seconds(text: str) -> float:
+    """--seconds: a number of seconds in (0, 3600]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value <= 3600:  # the daemon's bound (runtime/capture.py MAX_SECONDS) says the same
+        raise argparse.ArgumentTypeError(f"seconds must be in (0, 3600], not {text}")
+    return value
+
+
 def cmd_write(args: argparse.Namespace) -> int:
     """Write fields of a to_device segment and advance its writer sequence (commissioning)."""
     return write.run(_load(args), args.segment, args.assignments, hold=args.hold)
@@ -281,6 +300,12 @@ def parser() -> argparse.ArgumentParser:
     sp = add("status", cmd_status, "the daemon's per-device status")
     sp.add_argument("--socket")
     sp.add_argument("--json", action="store_true")
+    sp = add("capture", cmd_capture, "capture a bus's frames from the running daemon into a file (docs/capture.md)")
+    sp.add_argument("bus")
+    sp.add_argument("--seconds", type=_seconds, required=True, metavar="N", help="how long (at most 3600)")
+    sp.add_argument("-o", "--output", required=True, metavar="FILE",
+                    help="CAN: FILE.asc (Vector ASC) or FILE.log (candump -L); Modbus and serial: a hex log")
+    sp.add_argument("--socket", help="the control socket (default: the map's gateway.control_socket)")
     sp = add("write", cmd_write, "write FIELD=VALUE into a to_device segment, advancing its sequence")
     sp.add_argument("segment")
     sp.add_argument("assignments", nargs="+", metavar="FIELD=VALUE")

@@ -21,6 +21,10 @@ a burst that updates one segment publishes it once per loop turn. Folded publish
 
 Bus off: socketcan reports it as an error frame whose id has CAN_ERR_BUSOFF (0x40) set; it fails the link
 (TransportError), and the runtime reopens it with backoff.
+
+Capture (`gatewayctl capture`): `tap`, None unless a capture runs, is called with (False, msg) for every frame
+received (error frames included, before they are counted) on the loop, and with (True, msg) for every frame
+sent, from the sending thread (the loop, or canopen's SDO worker): one attribute check per frame when off.
 """
 
 from __future__ import annotations
@@ -55,6 +59,10 @@ SLCAN_BAUD = termios.B115200  # python-can's default tty rate; USB CDC adapters 
 SEND_TIMEOUT = 0.05  # how long a send may wait for room in the tty's output buffer (python-can's bus.send too)
 
 Handler = Callable[[can.Message], None]
+
+FrameTap = Callable[[bool, can.Message], None]
+"""A capture's hook on a CAN link: (sent, frame); called from the loop for received frames, from any thread for
+sent ones."""
 
 
 class _Edge(can.Listener):
@@ -255,6 +263,7 @@ class CanLink:
         self._handlers: list[Handler] = []
         self._lost: list[Callable[[TransportError], None]] = []
         self._failure: TransportError | None = None
+        self.tap: FrameTap | None = None  # a capture's hook (gatewayctl capture); None when none runs
 
     @classmethod
     def of(cls, bus: CanopenBus | CanBus) -> CanLink:
@@ -363,6 +372,9 @@ class CanLink:
 
     def deliver(self, msg: can.Message) -> None:
         """One received frame to every subscriber (on the loop); error frames are counted, not delivered."""
+        tap = self.tap
+        if tap is not None:
+            tap(False, msg)
         if msg.is_error_frame:
             self.error_frames += 1
             if msg.arbitration_id & CAN_ERR_BUSOFF:
@@ -398,17 +410,23 @@ class CanLink:
             raise self._failure or TransportError(f"CAN interface {self.name} is not open")
         extended = arbitration_id > 0x7FF if extended is None else extended
         with self.send_lock:
+            msg: can.Message | None = None
             try:
                 if port is not None:
                     port.write(slcan.encode(arbitration_id, data, extended, remote))
                 else:
                     assert bus is not None
-                    bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended,
-                                         is_remote_frame=remote), timeout=SEND_TIMEOUT)
+                    msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=extended,
+                                      is_remote_frame=remote)
+                    bus.send(msg, timeout=SEND_TIMEOUT)
             except (can.CanError, OSError) as exc:
                 self.send_errors += 1
                 raise TransportError(f"CAN interface {self.name}: sending failed: {exc}") from exc
             self.frames_out += 1
+            tap = self.tap
+            if tap is not None:
+                tap(True, msg or can.Message(timestamp=time.time(), arbitration_id=arbitration_id, data=data,
+                                             is_extended_id=extended, is_remote_frame=remote, is_rx=False))
 
     def _stop_receiving(self) -> None:
         if self._fd is not None and self._loop is not None and not self._loop.is_closed():

@@ -20,7 +20,8 @@ units). Framing is `gatewayd.codecs.mbap`, PDUs are `gatewayd.codecs.modbus_pdu`
 - Over UDP a datagram that is not one MBAP frame is dropped as junk; so is one from another address
   (`strays`). A lost datagram is a timeout. Unit 0 is an ordinary unit id on both (no broadcast).
 
-`stats` (`MbapStats`) is what `gatewayctl status` shows as the bus's traffic.
+`stats` (`MbapStats`) is what `gatewayctl status` shows as the bus's traffic. `tap` (a capture's hook, None
+when none runs) is kept here and handed to each connection's edge, which calls it (`transport.ByteTap`).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from gatewayd.codecs.modbus_pdu import (
 )
 from gatewayd.drivers.pdu_runner import check_refusal, describe, misfit
 from gatewayd.drivers.stats import BusStats
-from gatewayd.drivers.transport import DatagramEdge, StreamEdge, open_datagram, open_stream
+from gatewayd.drivers.transport import ByteTap, DatagramEdge, StreamEdge, open_datagram, open_stream
 from gatewayd.errors import DeviceTimeout, FrameError, TransportError
 from gatewayd.model import ModbusTcpBus, ModbusUdpBus, Table
 
@@ -150,6 +151,18 @@ class MbapDriver:
         self._deadline = 0.0
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf  # when it fires (time.monotonic)
+        self._tap: ByteTap | None = None
+
+    @property
+    def tap(self) -> ByteTap | None:
+        """A capture's hook on the connection's bytes (None: no capture runs); kept across reconnects."""
+        return self._tap
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None:
+        self._tap = tap
+        if self._edge is not None:
+            self._edge.tap = tap
 
     @property
     def bus(self) -> ModbusTcpBus | ModbusUdpBus:
@@ -168,7 +181,9 @@ class MbapDriver:
             bus = self._bus
             opener = open_datagram if self._udp else open_stream
             self._splitter.clear()
-            self._edge = await opener(bus.host, bus.port, bus.timeout, self, self._where)
+            self._edge = edge = await opener(bus.host, bus.port, bus.timeout, self, self._where)
+            if self._tap is not None:
+                edge.tap = self._tap
 
     async def close(self) -> None:
         """Close the connection; a request in flight fails at once with TransportError."""

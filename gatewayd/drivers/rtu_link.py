@@ -13,8 +13,9 @@ serial-to-Ethernet converter (`modbus_rtu_tcp`):
   TransportError and `connected` is False, even between requests, until `connect()` opens a new edge. A
   timeout or a corrupt reply does not touch the edge (see `rtu_master`).
 
-An edge is anything with an awaited `transmit(frame)` (TransportError once down) and a `close()` that
-reports nothing: `transport.StreamEdge` is one, and so is the serial edge.
+An edge is anything with an awaited `transmit(frame)` (TransportError once down), a `close()` that
+reports nothing and a capture's `tap`: `transport.StreamEdge` is one, and so is the serial edge. The link keeps
+the tap (None when no capture runs) and hands it to each edge it opens.
 
 A driver module subclasses `RtuLink` only to name its bus type and hand over its line timing and edge
 opener: the registry wants one class per bus kind that takes the bus alone, and everything else the two
@@ -32,6 +33,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.drivers.rtu_master import LineTiming, RtuMaster
 from gatewayd.drivers.stats import BusStats
+from gatewayd.drivers.transport import ByteTap
 
 __all__ = ["Edge", "OpenEdge", "RtuLink"]
 
@@ -49,6 +51,14 @@ class Edge(Protocol):
         """Close the edge without reporting it as lost."""
         ...
 
+    @property
+    def tap(self) -> ByteTap | None:
+        """A capture's hook on the edge's bytes (`transport.ByteTap`), None when none runs."""
+        ...
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None: ...
+
 
 OpenEdge = Callable[["RtuLink[Any]"], Awaitable[Edge]]
 """Opens a new edge whose bytes and loss go to this link (`received`/`received_at`, `lost`)."""
@@ -65,6 +75,18 @@ class RtuLink(Generic[BusT]):
         self._open_edge = open_edge
         self._edge: Edge | None = None
         self._now: Callable[[], float] = time.monotonic  # the loop's clock once connected (it is that clock)
+        self._tap: ByteTap | None = None
+
+    @property
+    def tap(self) -> ByteTap | None:
+        """A capture's hook on the line's bytes (None: no capture runs); kept across reopens of the edge."""
+        return self._tap
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None:
+        self._tap = tap
+        if self._edge is not None:
+            self._edge.tap = tap
 
     @property
     def bus(self) -> BusT:
@@ -82,6 +104,8 @@ class RtuLink(Generic[BusT]):
                 return
             self._now = asyncio.get_running_loop().time
             edge = await self._open_edge(self)
+            if self._tap is not None:
+                edge.tap = self._tap
             self._edge = edge
             self._master.attach(edge)
 

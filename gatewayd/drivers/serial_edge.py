@@ -19,6 +19,10 @@ milliseconds there); "rts" switches RTS from here: transmit level, `delay_before
 receive level once the frame's last bit is out (its wire time from the baud rate) plus `delay_before_rx`, both
 waits on a timerfd (`FineTimer`). A port without that support (a pseudo-terminal has no modem lines nor RS-485
 mode) fails `open()` with a TransportError that says so.
+
+Capture (`gatewayctl capture`): `tap`, None unless a capture runs, is called with (True, frame) for every frame
+handed to `send_nowait`/`transmit` and (False, bytes) for every read, on the loop: one attribute check each
+when off. It sees frames as the drivers send them, not how the kernel took them.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import serial
 from serial.rs485 import RS485Settings
 
 from gatewayd.drivers.finetimer import FineTimer
+from gatewayd.drivers.transport import ByteTap
 from gatewayd.errors import TransportError
 from gatewayd.model import Parity, Rs485
 
@@ -93,6 +98,7 @@ class SerialEdge:
         self._drained: list[asyncio.Future[None]] = []
         self.rx_bytes = 0
         self.tx_bytes = 0
+        self.tap: ByteTap | None = None  # a capture's hook (gatewayctl capture); None when none runs
 
     @property
     def up(self) -> bool:
@@ -155,6 +161,9 @@ class SerialEdge:
             self._lose("port closed by the other end (end of file)")
             return
         self.rx_bytes += len(data)
+        tap = self.tap
+        if tap is not None:
+            tap(False, data)
         self._on_data(data, self._now())
 
     # -- sending ------------------------------------------------------------------------------------------------
@@ -164,6 +173,9 @@ class SerialEdge:
         is written when it has room, in order. TransportError when the port is down or fails."""
         if self._serial is None:
             raise TransportError(f"{self.where}: not open")
+        tap = self.tap
+        if tap is not None:
+            tap(True, data)
         if self._backlog:  # behind bytes still waiting for room
             if len(self._backlog) + len(data) > MAX_BACKLOG:
                 # The line has not taken a byte for a long while: queueing more only delivers stale frames

@@ -21,6 +21,11 @@ keeps sending then waits in `drained()`.
 
 The serial-port edge (`serial_edge.SerialEdge`, a descriptor on the loop) has the same `transmit`, `close`
 and `up`; its receiver is called with each read's loop time as well (`rtu_link.RtuLink` takes both).
+
+Capture (`gatewayctl capture`, `runtime/capture.py`): `edge.tap`, None unless a capture runs, is called with
+(True, frame) for every send and (False, bytes) for every piece received, on the loop. Off, it costs one
+attribute check per piece received and nothing per send (the stream's `send` is the transport's own `write`
+then; a tap swaps in a wrapper).
 """
 
 from __future__ import annotations
@@ -28,14 +33,18 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from typing import Protocol, cast
 
 from gatewayd.errors import TransportError
 
-__all__ = ["HIGH_WATER", "DatagramEdge", "DatagramReceiver", "Receiver", "StreamEdge", "open_datagram", "open_stream"]
+__all__ = ["HIGH_WATER", "ByteTap", "DatagramEdge", "DatagramReceiver", "Receiver", "StreamEdge", "open_datagram",
+           "open_stream"]
 
 HIGH_WATER = 64 * 1024  # bytes queued in user space before `paused` (a Modbus request is at most 260)
+
+ByteTap = Callable[[bool, bytes], None]
+"""A capture's hook on a byte edge: (sent, bytes) for each frame sent (True) and each piece received (False)."""
 
 
 class Receiver(Protocol):
@@ -66,7 +75,21 @@ class _Edge:
         self._where = where
         self._transport: asyncio.BaseTransport | None = None
         self._resumed: asyncio.Future[None] | None = None
+        self._tap: ByteTap | None = None
         self.paused = False  # the transport's buffer is over HIGH_WATER: `await drained()` before more
+
+    @property
+    def tap(self) -> ByteTap | None:
+        """The capture's hook (None: no capture runs, the usual case)."""
+        return self._tap
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None:
+        self._tap = tap
+        self._wire()
+
+    def _wire(self) -> None:
+        """Point the hot path at the tap or past it (a stream's `send`); nothing for a datagram edge."""
 
     @property
     def up(self) -> bool:
@@ -135,11 +158,29 @@ class StreamEdge(_Edge, asyncio.Protocol):
         sock = transport.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        writer = cast(asyncio.WriteTransport, transport)
-        writer.set_write_buffer_limits(high=HIGH_WATER)
-        self.send = writer.write  # type: ignore[method-assign]  # the hot path: no call of ours in between
+        cast(asyncio.WriteTransport, transport).set_write_buffer_limits(high=HIGH_WATER)
+        self._wire()
+
+    def _wire(self) -> None:
+        transport = self._transport
+        if transport is None:
+            return
+        write = cast(asyncio.WriteTransport, transport).write
+        tap = self._tap
+        if tap is None:
+            self.send = write  # type: ignore[method-assign]  # the hot path: no call of ours in between
+            return
+
+        def tapped(data: bytes) -> None:
+            tap(True, data)
+            write(data)
+
+        self.send = tapped  # type: ignore[method-assign]  # while a capture runs
 
     def data_received(self, data: bytes) -> None:
+        tap = self._tap
+        if tap is not None:
+            tap(False, data)
         self._receiver.received(data)
 
     def eof_received(self) -> bool:
@@ -176,6 +217,9 @@ class DatagramEdge(_Edge, asyncio.DatagramProtocol):
         if addr[:2] != self._peer:  # the kernel filters for a connected socket: a second line of defence
             self._strays()
             return
+        tap = self._tap
+        if tap is not None:
+            tap(False, data)
         self._receiver.received(data)
 
     def error_received(self, exc: Exception) -> None:
@@ -187,6 +231,9 @@ class DatagramEdge(_Edge, asyncio.DatagramProtocol):
         transport = self._transport
         if transport is None:
             raise TransportError(f"{self._where}: not connected")
+        tap = self._tap
+        if tap is not None:
+            tap(True, data)
         cast(asyncio.DatagramTransport, transport).sendto(data)
 
 

@@ -20,6 +20,12 @@ amount of file descriptors, loop time, memory or log:
   a longer or deeper one gets `{"ok": false, "error": ...}` and, for the over-long line, the connection closes;
 - an accept that fails (EMFILE, ENFILE, ENOBUFS) pauses accepting for `ACCEPT_RETRY` seconds;
 - each kind of refusal or failure is one structured log event at most every `log_interval` seconds.
+
+Streams: a handler may answer with a `Stream` instead of one reply (a capture, `runtime/capture.py`): its lines
+are written as it yields them, each within `idle_timeout` (a client that stops reading is closed, as above:
+the stream's producer never waits for it), until it ends; then the connection closes. Anything the client sends
+meanwhile, or its hanging up, stops the stream (`Stream.stop`), and whatever ends the connection closes it
+(`Stream.close`). A stream holds its client slot while it runs; how many may run at once is its handler's bound.
 """
 
 from __future__ import annotations
@@ -30,10 +36,10 @@ import grp
 import json
 import os
 import socket
-from collections.abc import Callable
+from collections.abc import AsyncGenerator, Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import structlog
 
@@ -44,7 +50,25 @@ log = structlog.get_logger()
 Reply = dict[str, Any] | bytes
 """A reply object, or one already encoded as a JSON object (no newline): a cached status costs no re-encoding."""
 
-Handler = Callable[[dict[str, Any]], Reply]
+
+
+class Stream(Protocol):
+    """A long-lived reply: lines (JSON objects, no newline) until it ends; the connection closes after it."""
+
+    def lines(self) -> AsyncGenerator[bytes, None]:
+        """The lines, as they come; the last one says why it ended."""
+        ...
+
+    def stop(self, reason: str) -> None:
+        """End soon (the client hung up or asked, the server closes): `lines` finishes with its last line."""
+        ...
+
+    def close(self) -> None:
+        """Release what it holds (idempotent): called whenever the connection ends, served to the end or not."""
+        ...
+
+
+Handler = Callable[[dict[str, Any]], Reply | Stream]
 
 MAX_CLIENTS = 16
 IDLE_TIMEOUT = 10.0  # seconds without a complete request (or without reading a reply)
@@ -71,6 +95,8 @@ class ControlStats:
     too_long: int = 0  # of which request lines over line_limit (the connection is closed)
     timed_out: int = 0  # closed while idle (no request, or the reply not read)
     errors: int = 0  # handler failures (a bug: answered as an error, logged)
+    streams: int = 0  # streamed replies (captures) being served now
+    streamed: int = 0  # streamed replies served since start
     accept_errors: int = 0  # accept() failures (descriptor or memory exhaustion)
 
 
@@ -131,6 +157,7 @@ class ControlServer:
         self._waiting: socket.socket | None = None  # accepted while every slot was taken
         self._tasks: dict[asyncio.Task[None], asyncio.StreamWriter | None] = {}
         self._idle: dict[asyncio.Task[None], tuple[asyncio.Timeout, float]] = {}  # clients awaiting a request
+        self._streams: dict[asyncio.Task[None], Stream] = {}  # clients being streamed to
 
     async def start(self) -> None:
         """Bind the socket (replacing a stale one) and apply mode and group; raises OSError if it cannot."""
@@ -293,7 +320,11 @@ class ControlServer:
                 return
             if not line:
                 return
-            writer.write(self._reply(line))
+            reply = self._reply(line)
+            if not isinstance(reply, bytes):
+                await self._stream(task, reply, reader, writer)
+                return
+            writer.write(reply)
             try:
                 async with asyncio.timeout(self._idle_timeout):
                     await writer.drain()
@@ -303,7 +334,42 @@ class ControlServer:
                                reading=False)
                 raise
 
-    def _reply(self, line: bytes) -> bytes:
+    async def _stream(self, task: asyncio.Task[None], stream: Stream, reader: asyncio.StreamReader,
+                      writer: asyncio.StreamWriter) -> None:
+        """Write a stream's lines as they come, each read by the client within idle_timeout; stop it when the
+        client sends anything or hangs up."""
+        self.stats.streams += 1
+        self.stats.streamed += 1
+        self._streams[task] = stream
+        hangup = asyncio.get_running_loop().create_task(self._hangup(reader, stream), name="control stream hangup")
+        try:
+            async with contextlib.aclosing(stream.lines()) as lines:
+                async for line in lines:
+                    writer.write(line + b"\n")
+                    try:
+                        async with asyncio.timeout(self._idle_timeout):
+                            await writer.drain()
+                    except TimeoutError:
+                        self.stats.timed_out += 1
+                        self._log.info("control client timed out", key="unread stream",
+                                       timed_out=self.stats.timed_out, reading=False)
+                        raise
+        finally:
+            self.stats.streams -= 1
+            self._streams.pop(task, None)
+            hangup.cancel()
+            stream.close()
+
+    @staticmethod
+    async def _hangup(reader: asyncio.StreamReader, stream: Stream) -> None:
+        """Stop the stream once the client sends anything or closes its end (a stream takes no requests)."""
+        try:
+            data = await reader.read(1)
+        except (ConnectionError, ValueError):
+            data = b""
+        stream.stop("the client asked to stop" if data else "the client hung up")
+
+    def _reply(self, line: bytes) -> bytes | Stream:
         try:
             request = parse_request(line, self._max_depth)
         except ValueError as exc:
@@ -320,7 +386,11 @@ class ControlServer:
             self._log.error("control request failed", key=("failed", type(exc).__name__),
                             cmd=str(request.get("cmd"))[:64], error=repr(exc)[:500], errors=self.stats.errors)
             return _error_line(f"internal error: {type(exc).__name__}")
-        return (reply if isinstance(reply, bytes) else json.dumps(reply).encode()) + b"\n"
+        if isinstance(reply, bytes):
+            return reply + b"\n"
+        if isinstance(reply, dict):
+            return json.dumps(reply).encode() + b"\n"
+        return reply
 
     async def close(self) -> None:
         """Stop serving, close every client, remove the socket file (at exit; the next start binds anew)."""
@@ -335,6 +405,11 @@ class ControlServer:
         if self._waiting is not None:
             self._waiting.close()
             self._waiting = None
+        streams = list(self._streams)
+        for stream in self._streams.values():
+            stream.stop("the daemon stops")  # their last line says so, if the client reads it within a second
+        if streams:
+            await asyncio.wait(streams, timeout=1.0)
         tasks = list(self._tasks.items())
         for task, writer in tasks:
             if writer is not None:

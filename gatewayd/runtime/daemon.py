@@ -1,5 +1,5 @@
 """`gatewayd`: load the map, run the Gateway, speak to systemd, handle SIGTERM/SIGHUP, serve the control socket
-and, when the map asks, the metrics endpoint."""
+(status, ping, and captures of a bus streamed to gatewayctl) and, when the map asks, the metrics endpoint."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from gatewayd.defaults import DEFAULT_CONFIG, EX_CONFIG, config_path
 from gatewayd.errors import Problem
 from gatewayd.model import Config, MetricsSettings
 from gatewayd.ratelog import RateLimitedLog
-from gatewayd.runtime.control import MAX_CLIENTS, ControlServer
+from gatewayd.runtime.capture import Captures
+from gatewayd.runtime.control import MAX_CLIENTS, ControlServer, Stream
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.runtime.notify import Notifier
 
@@ -68,6 +69,8 @@ class Daemon:
         self._metrics: MetricsServer | None = None
         self._snapshot: tuple[float, bytes] | None = None  # (monotonic time built, encoded status reply)
         self._limited = RateLimitedLog(log, 10.0)
+        # The Gateway's links by bus name: read from its own dict (it has no public accessor yet).
+        self._captures = Captures(lambda: self.gateway._links, lambda: self.gateway.config)
         self.loop: dict[str, str] = {}  # {"loop": "uvloop"|"asyncio", "loop_version": ...}, set by run()
 
     def _zenoh(self, config: Config) -> ZenohPublisher | None:
@@ -87,6 +90,7 @@ class Daemon:
             status["control"] = self._control.status()
         if self._metrics is not None:
             status["metrics"] = self._metrics.status()
+        status["captures"] = self._captures.status()
         return status
 
     def _metrics_status(self) -> dict[str, Any]:
@@ -184,12 +188,14 @@ class Daemon:
         if server is not None:
             await server.close()
 
-    def _handle(self, request: dict[str, Any]) -> dict[str, Any] | bytes:
+    def _handle(self, request: dict[str, Any]) -> dict[str, Any] | bytes | Stream:
         cmd = request.get("cmd")
         if cmd == "status":
             return self._status_reply()
         if cmd == "ping":
             return {"ok": True}
+        if cmd == "capture":
+            return self._captures.start(request)
         return {"ok": False, "error": f"unknown command {cmd!r}"}
 
     def _on_hup(self) -> None:
