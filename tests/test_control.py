@@ -12,7 +12,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncGenerator, AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -218,6 +218,85 @@ async def test_failing_handler_answers_an_error_and_serves_on(sock_path: str) ->
         assert reply == {"ok": False, "error": "internal error: RuntimeError"}
         assert answered
         assert len(_events(logs, "control request failed")) == 1
+    finally:
+        await server.close()
+
+
+class _Ticker:
+    """A Stream (runtime/control.py) that sends a numbered line every 10 ms until stopped, then its last line."""
+
+    def __init__(self, size: int = 16) -> None:
+        self.size = size
+        self.stopped: str | None = None
+        self.closed = 0
+        self._stop = asyncio.Event()
+
+    async def lines(self) -> AsyncGenerator[bytes, None]:
+        for n in range(100_000):
+            if self._stop.is_set():
+                break
+            yield json.dumps({"n": n, "pad": "x" * self.size}).encode()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(0.01):
+                    await self._stop.wait()
+        yield json.dumps({"end": self.stopped}).encode()
+
+    def stop(self, reason: str) -> None:
+        self.stopped = reason
+        self._stop.set()
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+async def test_a_stream_runs_until_the_client_asks_and_is_closed(sock_path: str) -> None:
+    """A streamed reply: lines as they come, stopped by anything the client sends (its last line still comes),
+    then closed once; the connection ends with it and the slot is free again."""
+    ticker = _Ticker()
+    server = await _server(sock_path, lambda request: ticker if request.get("cmd") == "stream" else _ping(request))
+    try:
+        reader, writer = await asyncio.open_unix_connection(sock_path)
+        async with asyncio.timeout(5.0):
+            writer.write(b'{"cmd": "stream"}\n')
+            numbers = [json.loads(await reader.readline())["n"] for _ in range(3)]
+            assert numbers == [0, 1, 2] and server.stats.streams == 1
+            writer.write(b'{"cmd": "stop"}\n')
+            rest = [json.loads(line) for line in (await reader.read()).splitlines()]
+        writer.close()
+        assert rest[-1] == {"end": "the client asked to stop"}
+        await until(lambda: server.stats.clients == 0, what="slot released")
+        assert ticker.closed == 1 and server.stats.streams == 0 and server.stats.streamed == 1
+        assert (await request(sock_path, "ping"))["ok"] is True
+    finally:
+        await server.close()
+
+
+async def test_a_stream_whose_client_stops_reading_is_closed_not_waited_for(sock_path: str) -> None:
+    """A client that asks for a stream and never reads it: once the socket's buffers are full, the next line
+    is not taken within idle_timeout and the connection is closed (and the stream with it)."""
+    ticker = _Ticker(size=64 * 1024)
+    server = await _server(sock_path, lambda request: ticker, idle_timeout=0.3)
+    try:
+        _, writer = await asyncio.open_unix_connection(sock_path)
+        writer.write(b'{"cmd": "stream"}\n')
+        await until(lambda: ticker.closed == 1, 10.0, "the unread stream closed")
+        assert server.stats.timed_out == 1 and server.stats.streams == 0
+        writer.close()
+    finally:
+        await server.close()
+
+
+async def test_a_client_hanging_up_stops_its_stream(sock_path: str) -> None:
+    ticker = _Ticker()
+    server = await _server(sock_path, lambda request: ticker)
+    try:
+        reader, writer = await asyncio.open_unix_connection(sock_path)
+        writer.write(b'{"cmd": "stream"}\n')
+        async with asyncio.timeout(5.0):
+            await reader.readline()
+        writer.close()
+        await until(lambda: ticker.closed == 1, 5.0, "the stream closed")
+        assert ticker.stopped == "the client hung up"
     finally:
         await server.close()
 
