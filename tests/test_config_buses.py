@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from gatewayd import protocols
 from gatewayd.codecs.modbus import ReadRequest, WriteRequest
 from gatewayd.config import loads, validate
 from gatewayd.config.busload import (
@@ -338,7 +339,7 @@ def test_every_new_bus_key_is_documented() -> None:
     from gatewayd.config import buses
 
     docs = DOCS.read_text()
-    keys = {*buses.MODBUS_RTU_KEYS, *buses.RS485_KEYS, *buses.NETWORK_KEYS, *buses.BUS_KINDS, "value"}
+    keys = {*buses.MODBUS_RTU_KEYS, *buses.RS485_KEYS, *buses.NETWORK_KEYS, *protocols.BUILTIN, "value"}
     keys |= {m.value for m in buses.Rs485Mode}
     missing = sorted(k for k in keys if not re.search(rf"`[^`]*\b{k}\b[^`]*`", docs))
     assert missing == []

@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -287,26 +288,32 @@ def test_registry_creates_the_builtin_driver_unconnected() -> None:
 
 
 def test_registry_unknown_kind() -> None:
-    """An unknown kind raises LookupError naming the kinds that exist."""
+    """A bus of a kind nobody provides raises LookupError naming the kinds that exist."""
     with pytest.raises(LookupError, match="modbus_tcp"):
-        drivers.load("no_such_bus")
+        drivers.create(SimpleNamespace(kind="no_such_bus", name="x"))  # type: ignore[arg-type]
 
 
 def test_registry_entry_points_extend_the_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A distribution with a `gatewayd.drivers` entry point adds a kind, loaded only when asked for."""
+    """A distribution with a `gatewayd.kinds` entry point adds a kind, its module imported only when asked for
+    (tests/test_plugin_kind.py installs a whole plugin package with pip and runs the daemon on it)."""
     (tmp_path / "fake_gw_driver.py").write_text(
-        "class FakeDriver:\n    def __init__(self, bus):\n        self.bus = bus\n"
+        "from gatewayd.protocols import BusKind\n"
+        "KIND = BusKind('fake_bus', 'fake_gw_driver:parse', 'fake_gw_driver:FakeBus')\n"
+        "class FakeBus:\n    def __init__(self, bus):\n        self.bus = bus\n"
     )
     dist = tmp_path / "fake_gw_driver-1.0.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-gw-driver\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text("[gatewayd.drivers]\nfake_bus = fake_gw_driver:FakeDriver\n")
+    (dist / "entry_points.txt").write_text("[gatewayd.kinds]\nfake_bus = fake_gw_driver:KIND\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "fake_gw_driver", raising=False)
     assert "fake_bus" in drivers.kinds()
     assert "fake_gw_driver" not in sys.modules
-    cls = drivers.load("fake_bus")
-    assert cls.__name__ == "FakeDriver"
+    bus = SimpleNamespace(kind="fake_bus", name="f")
+    made = drivers.create_sample_bus(bus)  # type: ignore[arg-type]
+    assert type(made).__name__ == "FakeBus" and made.bus is bus  # type: ignore[attr-defined]
+    with pytest.raises(LookupError, match="no register driver"):
+        drivers.create(bus)  # type: ignore[arg-type]
 
 
 # -- backoff -----------------------------------------------------------------------------------------------

@@ -1,10 +1,14 @@
-"""The `buses:` section: Modbus TCP, RTU (serial, RS-485), RTU over TCP and UDP links, each fully checked."""
+"""The `buses:` section: each entry's kind looked up in the table of kinds (gatewayd/protocols), which names the
+parser of its keys; the built-in kinds' parsers are here: Modbus TCP, RTU (serial, RS-485), RTU over TCP and UDP
+links, serial lines, CANopen and CAN buses, each fully checked."""
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from gatewayd import protocols
 from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
@@ -35,7 +39,6 @@ from gatewayd.model import (
     SerialBus,
 )
 
-BUS_KINDS = ("modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp", "serial", "canopen", "can")
 MODBUS_TCP_KEYS = ("kind", "host", "port", "timeout", "backoff")
 NETWORK_KEYS = MODBUS_TCP_KEYS  # modbus_rtu_over_tcp and modbus_udp take the same keys
 MODBUS_RTU_KEYS = (
@@ -115,21 +118,25 @@ def _bus(report: Report, name: str, node: Node, path: str) -> tuple[str | None, 
     kind = get_str(report, mapping, "kind", path, required=True)
     if kind is None:
         return None, None
-    if kind not in BUS_KINDS:
-        at = value_of(report, mapping, "kind", path) or mapping
-        message = f"unknown bus kind '{kind}'; known kinds: {', '.join(BUS_KINDS)}"
-        report.error(at, join(path, "kind"), message, did_you_mean(kind, BUS_KINDS))
+    at = value_of(report, mapping, "kind", path) or mapping
+    try:
+        found = protocols.kind(kind)
+    except Exception as exc:  # a broken plugin costs its buses, with the reason, never the whole map
+        report.error(at, join(path, "kind"), f"bus kind '{kind}' comes from a plugin that failed to load: {exc}")
         return None, None
-    if kind == "modbus_rtu":
-        return kind, _rtu(report, name, mapping, path)
-    if kind == "serial":
-        return kind, _serial(report, name, mapping, path)
-    if kind in ("canopen", "can"):
-        return kind, _can(report, name, kind, mapping, path)
-    return kind, _network(report, name, kind, mapping, path)
+    if found is None:
+        known = protocols.names()
+        message = f"unknown bus kind '{kind}'; known kinds: {', '.join(known)}"
+        report.error(at, join(path, "kind"), message, did_you_mean(kind, known))
+        return None, None
+    parse: BusParser = protocols.resolve(found.parse_bus)
+    return kind, parse(report, name, kind, mapping, path)
 
 
-def _serial(report: Report, name: str, mapping: MapNode, path: str) -> Bus | None:
+BusParser = Callable[[Report, str, str, MapNode, str], "Bus | None"]
+
+
+def parse_serial(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
     """A plain UART carrying a device's own protocol (a BMS): 8N1 at 9600 unless told otherwise."""
     check_keys(report, mapping, path, SERIAL_KEYS)
     device = get_str(report, mapping, "device", path, required=True)
@@ -157,7 +164,7 @@ def _serial(report: Report, name: str, mapping: MapNode, path: str) -> Bus | Non
     )
 
 
-def _can(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
+def parse_can(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
     """A CAN bus through python-can: CANopen (gatewayd the NMT master) or plain frames with a DBC file."""
     check_keys(report, mapping, path, CANOPEN_KEYS if kind == "canopen" else CAN_KEYS)
     interface = get_str(report, mapping, "interface", path, required=True)
@@ -193,7 +200,7 @@ def _can(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> B
                       backoff[0] or o.backoff_min, backoff[1] or o.backoff_max)
 
 
-def _network(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
+def parse_network(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
     """A bus reached over IP: Modbus TCP, RTU framing over TCP, or Modbus UDP."""
     check_keys(report, mapping, path, NETWORK_KEYS)
     host = get_str(report, mapping, "host", path, required=True)
@@ -214,7 +221,7 @@ def _network(report: Report, name: str, kind: str, mapping: MapNode, path: str) 
     )
 
 
-def _rtu(report: Report, name: str, mapping: MapNode, path: str) -> Bus | None:
+def parse_rtu(report: Report, name: str, kind: str, mapping: MapNode, path: str) -> Bus | None:
     """A serial line: port, character format, timing and RS-485 direction control."""
     check_keys(report, mapping, path, MODBUS_RTU_KEYS)
     device = get_str(report, mapping, "device", path, required=True)

@@ -42,7 +42,6 @@ from gatewayd.config.reading import (
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment, Value
-from gatewayd.protocols import dbc
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
@@ -85,9 +84,7 @@ SDO_TYPES = {p.value: p for p in Prim if p is not Prim.CHAR}
 def parse_can_device(
     report: Report, name: str, node: MapNode, path: str, kind: str, context: Context
 ) -> Device | None:
-    """A device on a CAN bus: the CiA 402 profiles on canopen, DBC-described frames on can."""
-    if kind == "can":
-        return _dbc(report, name, node, path, context)
+    """A device on a CANopen bus: one of the CiA 402 profiles."""
     profile = get_str(report, node, "profile", path, required=True)
     if profile is None:
         return None
@@ -97,10 +94,6 @@ def parse_can_device(
                      did_you_mean(profile, PROFILES) or f"known: {', '.join(PROFILES)}")
         return None
     return _drive_device(report, name, node, path, profile, context)
-
-
-def _dbc(report: Report, name: str, node: MapNode, path: str, context: Context) -> Device | None:
-    return dbc.parse_dbc_device(report, name, node, path, context)
 
 
 def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: str, context: Context

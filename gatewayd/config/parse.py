@@ -6,7 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from gatewayd.config.buses import BUS_KINDS, MODBUS_TCP_KEYS, parse_buses
+from gatewayd import protocols
+from gatewayd.config.buses import MODBUS_TCP_KEYS, parse_buses
 from gatewayd.config.checks import Sites, check_all, check_bus_load, check_topics
 from gatewayd.config.devices import parse_device
 from gatewayd.config.expand import Profiles
@@ -29,10 +30,10 @@ from gatewayd.config.structs import StructTable
 from gatewayd.config.yamlmarks import MapNode, ScalarNode, compose
 from gatewayd.config.zenoh import parse_zenoh
 from gatewayd.errors import Problem
-from gatewayd.model import REGISTER_BUS_KINDS, Config, Device, GatewaySettings, HealthSettings, ShmSettings
+from gatewayd.model import Config, Device, GatewaySettings, HealthSettings, ShmSettings
 
 __all__ = [
-    "BUS_KINDS", "EXTENSION_PREFIX", "GATEWAY_KEYS", "HEALTH_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS",
+    "EXTENSION_PREFIX", "GATEWAY_KEYS", "HEALTH_KEYS", "MODBUS_TCP_KEYS", "SHM_KEYS", "TOP_KEYS",
     "parse_map",
 ]
 
@@ -181,7 +182,7 @@ def _devices(
         named = check_name(report, entry.key, path, "device")
         value = entry.value
         kind = bus_kind_of(value, profiles.bus_kinds)
-        if isinstance(value, MapNode) and kind is not None and kind not in REGISTER_BUS_KINDS:
+        if isinstance(value, MapNode) and kind is not None and not protocols.registers(kind):
             device = parse_protocol_device(report, entry.name, value, path, kind, context)
         elif isinstance(value, MapNode) and value.entry("profile") is not None:
             device = profiles.device(report, entry.name, value, path)

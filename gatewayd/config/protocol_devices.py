@@ -1,19 +1,21 @@
-"""Devices on buses that are not register buses: a serial BMS, CANopen drives, raw CAN with a DBC file.
+"""Devices on buses that are not register buses: a serial BMS, CANopen drives, raw CAN with a DBC file, a
+plugin's devices.
 
-Each such bus kind has its own config module, which knows its protocol's keys and builds the device's segments
-(the BMS state segment from `cells:`, the diff-drive segments from the drives, DBC messages into fields). This
-module only routes a device to the module of its bus's kind; they share one signature and the `Context`.
+Each such bus kind names the parser of its devices in the table of kinds (gatewayd/protocols), which knows its
+protocol's keys and builds the device's typed settings and segments (the BMS state segment from `cells:`, the
+diff-drive segments from the drives, DBC messages into fields). This module only routes a device to the parser
+of its bus's kind; they share one signature and the `Context`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import cast
 
+from gatewayd import protocols
 from gatewayd.config.checks import Sites
 from gatewayd.config.reading import Report
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
@@ -47,15 +49,8 @@ def bus_kind_of(node: Node, bus_kinds: Mapping[str, str | None]) -> str | None:
 
 
 def _parser(kind: str) -> Parser | None:
-    if kind == "serial":
-        from gatewayd.config import serial_devices
-
-        return serial_devices.parse_serial_device
-    if kind in ("canopen", "can"):
-        from gatewayd.config import can_devices
-
-        return can_devices.parse_can_device
-    return None
+    found = protocols.kind(kind)
+    return None if found is None or found.parse_device is None else cast(Parser, protocols.resolve(found.parse_device))
 
 
 def parse_protocol_device(
@@ -70,28 +65,3 @@ def parse_protocol_device(
     # checked against rosbags' definitions by tests/test_protocol_ros_defaults.py, not at every load: that would
     # import rosbags into the daemon for a check whose outcome does not depend on the map.
     return parser(report, name, node, path, kind, context)
-
-
-def render_device(device: Device) -> dict[str, Any]:
-    """A non-register device written back as map YAML (`gatewayctl validate --expand`), by its protocol's module.
-
-    The module that parses a protocol offers `render_device(device) -> dict`. Such a device cannot be written
-    as explicit register segments (its fields have no registers), so a protocol without one is refused."""
-    kind = device.protocol.kind if device.protocol is not None else ""
-    module_name = _RENDERERS.get(kind)
-    if module_name is None:
-        raise ValueError(f"device {device.name}: writing back a {kind!r} device is not supported")
-    module = importlib.import_module(module_name)
-    render: Callable[[Device], dict[str, Any]] = module.render_device
-    return render(device)
-
-
-# protocol kind -> the config module that writes such a device back
-_RENDERERS = {
-    "dbc": "gatewayd.protocols.dbc",
-    "jbd": "gatewayd.config.serial_devices",
-    "daly": "gatewayd.config.serial_devices",
-    "frames": "gatewayd.config.serial_devices",
-    "diff_drive": "gatewayd.config.can_devices",
-    "cia402_drive": "gatewayd.config.can_devices",
-}

@@ -8,11 +8,12 @@ Fields, struct members and buses are written one per line, in flow style.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import yaml
 
+from gatewayd import protocols
 from gatewayd.config.compat import element, numeric_prim
 from gatewayd.config.durations import duration
 from gatewayd.model import (
@@ -71,7 +72,8 @@ def render_map(config: Config) -> str:
     if config.types:
         data["types"] = {t.name: _struct(t) for t in config.types}
     data["buses"] = {b.name: _bus(b) for b in config.buses}
-    data["devices"] = {d.name: _device(d) for d in config.devices}
+    kinds = {b.name: b.kind for b in config.buses}
+    data["devices"] = {d.name: _device(d, kinds[d.bus]) for d in config.devices}
     if config.zenoh is not None:
         data["zenoh"] = _zenoh(config.zenoh)
     if config.metrics is not None:
@@ -109,7 +111,13 @@ def _member(member: Member) -> _Flow:
     return out
 
 
-def _bus(bus: Bus) -> _Flow:
+def _bus(bus: Bus) -> dict[str, Any]:
+    if bus.kind not in protocols.BUILTIN:  # a plugin's kind writes its own bus back
+        found = protocols.kind(bus.kind)
+        if found is None or found.render_bus is None:
+            raise ValueError(f"bus {bus.name}: writing back a {bus.kind!r} bus is not supported")
+        render: Callable[[Bus], dict[str, Any]] = protocols.resolve(found.render_bus)
+        return render(bus)
     backoff = _Flow(min=duration(bus.backoff_min), max=duration(bus.backoff_max))
     if isinstance(bus, SerialBus | CanopenBus | CanBus):
         return _plain_bus(bus, backoff)
@@ -181,11 +189,13 @@ def _rs485(rs485: Rs485) -> _Flow:
     return out
 
 
-def _device(device: Device) -> dict[str, Any]:
-    if device.protocol is not None:  # a non-register device: its protocol's config module writes it back
-        from gatewayd.config.protocol_devices import render_device
-
-        return render_device(device)
+def _device(device: Device, kind: str) -> dict[str, Any]:
+    if device.protocol is not None:  # a non-register device: its kind's module writes it back
+        found = protocols.kind(kind)
+        if found is None or found.render_device is None:
+            raise ValueError(f"device {device.name}: writing back a device on a {kind!r} bus is not supported")
+        render: Callable[[Device], dict[str, Any]] = protocols.resolve(found.render_device)
+        return render(device)
     out: dict[str, Any] = {"bus": device.bus, "unit_id": device.unit_id, "poll": duration(device.poll)}
     if device.write_fc is not WriteFc.AUTO:
         out["write_fc"] = device.write_fc.value

@@ -110,7 +110,8 @@ def load_codecs(path: str) -> dict[str, MessageCodec]:
     return {m.name: compile_message(m) for m in db.messages}
 
 
-def parse_dbc_device(report: Report, name: str, node: MapNode, path: str, context: Context) -> Device | None:
+def parse_dbc_device(report: Report, name: str, node: MapNode, path: str, kind: str, context: Context
+                     ) -> Device | None:
     """The Device of a map entry on a `kind: can` bus, or None when it is wrong (every mistake recorded)."""
     check_keys(report, node, path, DEVICE_KEYS)
     settings = parse_settings(report, node, path, context.bus_kinds)
