@@ -25,6 +25,7 @@ import pytest
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
+from gatewayd import health
 from gatewayd.ctl import remote
 from gatewayd.errors import RemoteError
 from gatewayd.model import (
@@ -35,6 +36,7 @@ from gatewayd.model import (
     Direction,
     Field,
     GatewaySettings,
+    HealthSettings,
     Point,
     Prim,
     Quality,
@@ -58,6 +60,7 @@ ROS = get_typestore(Stores.ROS2_JAZZY)
 F64MA = ("std_msgs::msg::dds_::Float64MultiArray_/"
          "RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f")
 F64 = "std_msgs::msg::dds_::Float64_/RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
+DIAG_HASH = "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e"  # rosbags' jazzy hash
 _count = iter(range(1_000_000))
 
 
@@ -168,7 +171,8 @@ def motor_config(tag: str, zenoh_settings: ZenohSettings, *, remote_write: bool 
     ), ros=RosMapping(topic="motor_cmd", type="std_msgs/Float64"), remote_write=remote_write, deadman=deadman)
     device = Device("motor", "loop", 1, 0.02, (state, cmd), protocol=DeviceProtocol("loopback"), timeout=0.2)
     bus = SerialBus("loop", "/dev/null", backoff_min=0.05, backoff_max=0.1)
-    return Config(Path("test.yaml"), GatewaySettings(), (bus,), (device,), zenoh=zenoh_settings)
+    gateway = GatewaySettings(health=HealthSettings(f"{tag}_health", 0.1))  # a health segment of the test's own
+    return Config(Path("test.yaml"), gateway, (bus,), (device,), zenoh=zenoh_settings)
 
 
 @dataclass
@@ -217,6 +221,8 @@ async def daemon() -> AsyncIterator[Callable[..., Any]]:
         await d.publisher.stop()
         for _, segment in d.config.segments():
             client.unlink(segment.name)
+        for name in health.segment_names(d.config):
+            client.unlink(name)
 
 
 def settings_for(net: Net, **kw: Any) -> ZenohSettings:
@@ -258,11 +264,12 @@ async def test_ros_side_sees_the_node_its_publisher_and_every_sample(net: Net, d
     pubs = [e for e in entities if e.kind == "MP"]
     subs = [e for e in entities if e.kind == "MS"]
     assert [(n.namespace, n.node) for n in nodes] == [("/robot1", "gatewayd")]
-    assert [(p.topic, p.type, p.qos[:4] if p.qos else None) for p in pubs] == [
+    assert sorted((p.topic, p.type, p.qos[:4] if p.qos else None) for p in pubs) == [
+        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", (1, 2, 1, 10)),  # reliable, volatile, depth 10
         ("/robot1/motor_state", "std_msgs/msg/Float64MultiArray", (1, 2, 1, 1))]
     assert [(s.topic, s.type) for s in subs] == [("/robot1/motor_cmd", "std_msgs/msg/Float64")]
     assert len({e.zid for e in entities}) == 1
-    mp_token = next(t for t in ros.alive() if "/MP/" in t)
+    mp_token = next(t for t in ros.alive() if "/MP/" in t and "motor_state" in t)
     with ros.lock:
         got = list(heard)
     atts = [attachment.decode(a or b"", "compact") for _, a in got]
@@ -276,6 +283,39 @@ async def test_ros_side_sees_the_node_its_publisher_and_every_sample(net: Net, d
     values, _ = read(d.state)
     await until(lambda: int(ROS.deserialize_cdr(heard[-1][0], "std_msgs/msg/Float64MultiArray").data[1])
                 >= values["ticks"])
+
+
+async def test_device_and_bus_health_on_diagnostics_without_a_bridge_node(net: Net, daemon: Any) -> None:
+    """/diagnostics over zenoh: a DiagnosticArray (rosbags decodes it) with one status per device and per bus from
+    the health segment, under the rmw key of its type hash; the device's loss shows as ERROR with its reason."""
+    ros = net.ros_side()
+    ros.watch_graph()
+    heard = ros.hear(f"0/diagnostics/diagnostic_msgs::msg::dds_::DiagnosticArray_/{DIAG_HASH}")
+    d = await daemon(settings_for(net))
+
+    def statuses() -> dict[str, Any]:
+        with ros.lock:
+            last = heard[-1][0] if heard else None
+        if last is None:
+            return {}
+        array = ROS.deserialize_cdr(last, "diagnostic_msgs/msg/DiagnosticArray")
+        return {s.name: s for s in array.status}
+
+    await until(lambda: statuses().get("gatewayd/motor") is not None
+                and statuses()["gatewayd/motor"].message == "GOOD")
+    motor, loop = statuses()["gatewayd/motor"], statuses()["gatewayd/bus/loop"]
+    assert motor.level == health.OK and loop.level == health.OK and loop.message == "up"
+    assert motor.hardware_id == "loopback on loop (/dev/null)" and loop.hardware_id == "/dev/null"
+    values = {kv.key: kv.value for kv in motor.values}
+    assert values["state"] == "GOOD" and values["poll_ms"] == "20" and int(values["polls"]) > 0
+    att = attachment.decode(heard[-1][1] or b"", "compact")
+    mp = next(t for t in ros.alive() if "/MP/" in t and "diagnostics" in t)
+    assert att is not None and att.gid == liveliness.gid(mp)
+    d.buses[0].unplugged = True
+    await until(lambda: statuses()["gatewayd/motor"].level == health.ERROR)
+    motor = statuses()["gatewayd/motor"]
+    assert motor.message == "COMM_LOST: loopback: bus gone", motor.message
+    assert {kv.key: kv.value for kv in motor.values}["last_error"] == "loopback: bus gone"
 
 
 async def test_stopping_deletes_the_tokens(net: Net, daemon: Any) -> None:

@@ -11,9 +11,11 @@ sample nobody subscribes to (zenoh's matching status) is not even made, except o
 The worker thread owns the session: it opens it (a client retries with a backoff until its router answers),
 declares the node's NN token, per to_ros topic a publisher (a zenoh-ext AdvancedPublisher with a cache of
 `depth` samples where the mapping says transient_local) and its MP token, per to_device topic a subscription
-(gatewayd.zenoh.commands) and, with `fleet: {robot}`, the fleet queryables (gatewayd.zenoh.queries). Then it
-turns noted samples into CDR + attachment puts and fleet values, and writes accepted commands into their
-segments. Once open, zenoh itself reconnects to a router that went away and re-declares everything.
+(gatewayd.zenoh.commands), with a health segment a /diagnostics publisher (its DiagnosticArray: one status per
+device and per bus, gatewayd.health; no bridge node needed) and, with `fleet: {robot}`, the fleet queryables
+(gatewayd.zenoh.queries). Then it turns noted samples into CDR + attachment puts and fleet values, and writes
+accepted commands into their segments. Once open, zenoh itself reconnects to a router that went away and
+re-declares everything.
 
 Thread safety: the loop only calls `observe`, `start`, `stop` and `status`; the worker never touches gateway
 state; the fleet `@status` query reaches Gateway.status() through `run_coroutine_threadsafe` on the loop.
@@ -33,10 +35,11 @@ from typing import Any
 import structlog
 import zenoh
 
+from gatewayd import health
 from gatewayd.drivers.backoff import Backoff
 from gatewayd.errors import SegmentError
-from gatewayd.model import Config, Direction, Quality, Ros2Settings, Segment, Value, ZenohSettings
-from gatewayd.ros.convert import to_message
+from gatewayd.model import Config, Direction, Quality, Ros2Settings, RosQos, Segment, Value, ZenohSettings
+from gatewayd.ros.convert import diagnostic_array, to_message
 from gatewayd.shm import client
 from gatewayd.shm.layout import Layout, layout_of
 from gatewayd.shm.segment import Segment as ShmSegment
@@ -50,6 +53,7 @@ log = structlog.get_logger()
 
 Status = Callable[[], dict[str, Any]]
 STATUS_TIMEOUT = 2.0  # seconds a fleet status query waits for the event loop
+DIAGNOSTICS = ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", RosQos(depth=10))  # as the ROS nodes publish it
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +76,21 @@ class _Out:
     count: int = 0
     sent_seq: int = 0  # the segment seq last published (a quality change alone is not a ROS sample)
     failing: str | None = None
+
+
+@dataclass(slots=True)
+class _HealthOut:
+    """The /diagnostics publisher of the health segment: its plan, key and type, and once declared its
+    publisher, GID and own sample count."""
+
+    plan: health.HealthPlan
+    layout: Layout
+    key: str
+    hash: str
+    publisher: Any = None
+    gid: bytes = b""
+    count: int = 0
+    sent_seq: int = 0
 
 
 @dataclass(slots=True)
@@ -131,11 +150,18 @@ class ZenohPublisher:
         self.stats = PublisherStats()
         self._ros2: Ros2Settings | None = settings.ros2
         self._topics: list[Topic] = []
+        self._health: _HealthOut | None = None
         if self._ros2 is not None:
             package = self._package or self._ros2.package
             self._store, self._topics, self.stats.skipped = plan(config, self._ros2, package)
             for reason in self.stats.skipped:
                 log.warning("segment not on ROS 2 over zenoh", reason=reason)
+            health_plan = health.plan_of(config)
+            if health_plan is not None:
+                fqn, msgtype, _ = DIAGNOSTICS
+                type_hash = self._store.hash(msgtype)
+                key = keyexpr.data_key(self._ros2.domain_id, fqn, msgtype, type_hash)
+                self._health = _HealthOut(health_plan, layout_of(health_plan.segment), key, type_hash)
         self._fleet: dict[str, tuple[str, Segment, Layout]] = {}
         if settings.robot is not None:
             self._fleet = {s.name: (keyexpr.fleet_key(settings.robot, d.name, s.name), s, layout_of(s))
@@ -269,6 +295,14 @@ class ZenohPublisher:
                     self._outs[topic.segment.name] = _Out(topic, publisher, liveliness.gid(token))
                     self._watch(topic.segment.name, "ros", publisher)
                     self._tokens.append(session.liveliness().declare_token(token))
+            if self._health is not None:
+                fqn, msgtype, qos = DIAGNOSTICS
+                h = self._health
+                token = ident.endpoint_token(liveliness.PUBLISHER, next(eids), fqn, msgtype, h.hash, qos)
+                h.publisher = session.declare_publisher(h.key, congestion_control=zenoh.CongestionControl.DROP)
+                h.gid = liveliness.gid(token)
+                self._watch(h.plan.segment.name, "ros", h.publisher)
+                self._tokens.append(session.liveliness().declare_token(token))
             intake = CommandIntake([t for t in self._topics if t.direction is Direction.TO_DEVICE], self._store,
                                    ros2.attachment, self._accept)
             intake.declare(session, ident, lambda: next(eids), ros2.domain_id)
@@ -326,6 +360,10 @@ class ZenohPublisher:
             out = self._outs.get(name)
             if out is not None and noted.seq != out.sent_seq and noted.seq > 0 and _subscribed(out.publisher):
                 self._send(out, noted)
+            h = self._health
+            if (h is not None and h.publisher is not None and name == h.plan.segment.name
+                    and noted.seq != h.sent_seq and _subscribed(h.publisher)):
+                self._send_health(h, noted)
             fleet_pub = self._fleet_pubs.get(name)
             if fleet_pub is not None and _subscribed(fleet_pub):
                 self._push_fleet(name, noted)
@@ -354,6 +392,19 @@ class ZenohPublisher:
         if out.failing is not None:
             log.info("segment sent as its ROS message again", segment=topic.segment.name)
             out.failing = None
+
+    def _send_health(self, h: _HealthOut, noted: Noted) -> None:
+        """The health picture as diagnostic_msgs/DiagnosticArray on /diagnostics (a stop's COMM_LOST: STALE)."""
+        problem = health.problem_of(noted.quality, noted.seq > 0, 0.0, 1.0)  # we are the daemon: never silent
+        statuses = health.diagnostics(h.plan, h.layout.unpack(noted.data) if noted.seq > 0 else None, problem)
+        msgtype = DIAGNOSTICS[1]
+        payload = self._store.serialize(msgtype, diagnostic_array(statuses, noted.stamp_ns or time.time_ns()))
+        assert self._ros2 is not None
+        h.count += 1
+        att = attachment.encode(attachment.Attachment(h.count, noted.stamp_ns, h.gid), self._ros2.attachment)
+        h.publisher.put(payload, attachment=att)
+        h.sent_seq = noted.seq
+        self.stats.samples += 1
 
     def _push_fleet(self, name: str, noted: Noted) -> None:
         _, segment, layout = self._fleet[name]
@@ -393,6 +444,10 @@ class ZenohPublisher:
             self._matching.clear()
         for pub in [*self._outs.values()]:
             pub.publisher.undeclare()
+        if self._health is not None and self._health.publisher is not None:
+            self._health.publisher.undeclare()
+            self._health.publisher = None
+            self._health.sent_seq = 0
         for fpub in self._fleet_pubs.values():
             fpub.undeclare()
         self._outs.clear()
