@@ -316,6 +316,9 @@ async def test_device_and_bus_health_on_diagnostics_without_a_bridge_node(net: N
     motor = statuses()["gatewayd/motor"]
     assert motor.message == "COMM_LOST: loopback: bus gone", motor.message
     assert {kv.key: kv.value for kv in motor.values}["last_error"] == "loopback: bus gone"
+    await d.gateway.stop()  # the health segment says COMM_LOST: every entry STALE, "gatewayd stopped"
+    await until(lambda: statuses()["gatewayd/bus/loop"].level == health.STALE)
+    assert {s.message for s in statuses().values()} == {"gatewayd stopped"}
 
 
 async def test_stopping_deletes_the_tokens(net: Net, daemon: Any) -> None:

@@ -90,7 +90,7 @@ class _HealthOut:
     publisher: Any = None
     gid: bytes = b""
     count: int = 0
-    sent_seq: int = 0
+    sent: tuple[int, Quality] = (0, Quality.NOT_YET)  # the picture last put, and its quality (a stop: COMM_LOST)
 
 
 @dataclass(slots=True)
@@ -362,7 +362,7 @@ class ZenohPublisher:
                 self._send(out, noted)
             h = self._health
             if (h is not None and h.publisher is not None and name == h.plan.segment.name
-                    and noted.seq != h.sent_seq and _subscribed(h.publisher)):
+                    and (noted.seq, noted.quality) != h.sent and _subscribed(h.publisher)):
                 self._send_health(h, noted)
             fleet_pub = self._fleet_pubs.get(name)
             if fleet_pub is not None and _subscribed(fleet_pub):
@@ -403,7 +403,7 @@ class ZenohPublisher:
         h.count += 1
         att = attachment.encode(attachment.Attachment(h.count, noted.stamp_ns, h.gid), self._ros2.attachment)
         h.publisher.put(payload, attachment=att)
-        h.sent_seq = noted.seq
+        h.sent = (noted.seq, noted.quality)
         self.stats.samples += 1
 
     def _push_fleet(self, name: str, noted: Noted) -> None:
@@ -447,7 +447,7 @@ class ZenohPublisher:
         if self._health is not None and self._health.publisher is not None:
             self._health.publisher.undeclare()
             self._health.publisher = None
-            self._health.sent_seq = 0
+            self._health.sent = (0, Quality.NOT_YET)
         for fpub in self._fleet_pubs.values():
             fpub.undeclare()
         self._outs.clear()
