@@ -16,8 +16,10 @@ from typing import Any
 import can
 import pytest
 
+from gatewayd.codecs import jbd
+from gatewayd.codecs.mbap import encode_adu
 from gatewayd.config import load
-from gatewayd.ctl.capture import capture
+from gatewayd.ctl.capture import CHECKS, Frame, LineFramer, MbapFramer, capture
 from gatewayd.ctl.control_client import open_stream
 from gatewayd.ctl.main import main
 from gatewayd.drivers.mbap import MbapDriver
@@ -250,3 +252,25 @@ async def test_a_client_that_does_not_keep_up_costs_dropped_frames_not_the_bus(t
     assert sum(len(line.get("f", ())) for line in lines) == QUEUE_LIMIT
     assert lines[-1]["end"] == "seconds" and lines[-1]["dropped"] == 100 and lines[-1]["frames"] == QUEUE_LIMIT
     assert driver.tap is None and captures.running == {}
+
+
+def test_hex_framing_cuts_the_mbap_stream_and_checks_uart_frames() -> None:
+    """gatewayctl's framing of received bytes (pure codecs): MBAP frames cut from any split of the TCP stream;
+    JBD replies checked by the protocol's own deframer, a flipped checksum byte sum-bad, a cut frame short."""
+    mbap = MbapFramer(stream=True)
+    one, two = encode_adu(7, 1, bytes([3, 2, 0, 42])), encode_adu(8, 1, bytes([3, 2, 0, 43]))
+    stream = one + two
+    frames = mbap.feed(1.0, "rx", stream[:3]) + mbap.feed(1.1, "rx", stream[3:12]) + mbap.feed(1.2, "rx", stream[12:])
+    assert [(f.stamp, f.data) for f in frames] == [(1.0, one), (1.1, two)] and mbap.finish() == []
+
+    uart = LineFramer(CHECKS["jbd"], char_time=1 / 960, silence=0.0)
+    request, reply = jbd.encode_request(0x03), jbd.encode_response(0x03, bytes(range(23)))
+    bad = reply[:-2] + bytes([reply[-2] ^ 1, reply[-1]])
+    lines: list[Frame] = []
+    for t, (direction, data) in enumerate([("tx", request), ("rx", reply[:10]), ("rx", reply[10:]), ("tx", request),
+                                           ("rx", bad), ("tx", request), ("rx", reply[:-4])]):
+        lines += uart.feed(t * 0.001, direction, data)  # pieces 1 ms apart: one frame, no silence between
+    lines += uart.finish()
+    assert [(f.direction, f.check) for f in lines] == [("tx", "sum-ok"), ("rx", "sum-ok"), ("tx", "sum-ok"),
+                                                       ("rx", "sum-bad"), ("tx", "sum-ok"), ("rx", "short")]
+    assert lines[1].data == reply and lines[1].line().split(" ", 3)[3] == reply.hex(" ")
