@@ -9,6 +9,8 @@ import contextlib
 import io
 import json
 import shutil
+import signal
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -30,8 +32,10 @@ from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.registers import RegisterBus
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
-from tests.rig import Rig, until
+from tests.rig import REPO, Rig, until
+from tests.test_bms_daemon import BMS_MAP, _battery
 from tests.test_dbc_daemon import DBC, spawn_charger
+from tools.sim.bms import BmsSim
 from tools.sim.charger import Charger
 from tools.sim.rtu import RtuSlave
 from tools.sim.server import SimServer
@@ -219,6 +223,23 @@ async def test_gatewayctl_capture_errors_like_the_other_commands(tmp_path: Path,
         rc, _, err = await run_ctl("capture", "plc", "--seconds", "7200", "-o", str(out), "--socket", rig.socket)
         assert rc == 2 and "seconds must be in (0, 3600]" in err
         assert not out.exists()
+
+        # Ctrl-C (SIGINT to the real command) ends the capture early with a complete file.
+        early = tmp_path / "early.txt"
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "gatewayd.ctl.main", "capture", "plc", "--seconds", "60", "-o", str(early),
+            "--socket", rig.socket, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, cwd=REPO)
+
+        async def running() -> bool:
+            return "plc" in (await rig.status())["captures"]["running"]
+
+        await until(running, 10.0, "the capture running")
+        proc.send_signal(signal.SIGINT)
+        output, _ = await asyncio.wait_for(proc.communicate(), 10.0)
+        assert proc.returncode == 0, output
+        assert b"ended: the client asked to stop" in output
+        header, _ = hex_log(early)
+        assert "ended: the client asked to stop" in header[2]
     rc, _, err = await run_ctl("capture", "plc", "--seconds", "1", "-o", str(out), "--socket", rig.socket)
     _, _, status_err = await run_ctl("status", "--socket", rig.socket)
     assert rc == 69 and "is gatewayd running?" in err
@@ -274,3 +295,19 @@ def test_hex_framing_cuts_the_mbap_stream_and_checks_uart_frames() -> None:
     assert [(f.direction, f.check) for f in lines] == [("tx", "sum-ok"), ("rx", "sum-ok"), ("tx", "sum-ok"),
                                                        ("rx", "sum-bad"), ("tx", "sum-ok"), ("rx", "short")]
     assert lines[1].data == reply and lines[1].line().split(" ", 3)[3] == reply.hex(" ")
+
+
+async def test_uart_capture_of_a_daly_bms_checks_every_frame(tmp_path: Path) -> None:
+    """A UART line (the serial edge under a BMS driver): the Daly simulator's replies, several frames per request,
+    each on its line with the protocol's checksum verdict; the requests too."""
+    link = tmp_path / "ttyBMS"
+    async with BmsSim("daly", link, _battery()), Rig(tmp_path, BMS_MAP, link=link, protocol="daly") as rig:
+        await until(lambda: rig.segment("bms", "bms")["quality"] == "GOOD", 10.0, "a GOOD sample")
+        out = tmp_path / "uart.txt"
+        assert await capture(rig.socket, "uart", 1.0, out, io.StringIO(), io.StringIO()) == 0
+    header, frames = hex_log(out)
+    assert "(serial, framing daly)" in header[0]
+    sent = [f for f in frames if f[1] == "tx"]
+    got = [f for f in frames if f[1] == "rx"]
+    assert len(sent) >= 5 and len(got) > len(sent)  # a cell-voltage request is answered by several frames
+    assert {f[2] for f in frames} == {"sum-ok"} and all(len(f[3]) == 13 and f[3][0] == 0xA5 for f in frames)

@@ -39,7 +39,7 @@ SLACK = 5.0  # seconds past the asked ones before a silent daemon is given up on
 MIN_SILENCE = 0.02  # seconds of quiet that end a received frame at the least (wake-up jitter must not split one)
 MBAP_HEADER = 7
 CAN_SUFFIXES = (".asc", ".log")
-COUNTS_WIDTH = 100  # the header's counts line, rewritten in place at the end
+COUNTS_WIDTH = 120  # the header's counts line, rewritten in place at the end
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,7 +211,7 @@ class HexLog:
 
 
 def _counts_line(frames: int, dropped: int, reason: str) -> str:
-    text = f"# frames {frames:>9} dropped {dropped:>9} (frames the daemon could not queue) ended: {reason}"
+    text = f"# frames {frames:>9} dropped {dropped:>9} ended: {reason}"  # dropped: what the daemon could not queue
     return f"{text[:COUNTS_WIDTH]:<{COUNTS_WIDTH}}\n"
 
 
