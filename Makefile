@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 DEMO_SECONDS ?= 0
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: demo demo-devices test lint typecheck unit unit-asyncio deps venv bench install clean-demo
+.PHONY: demo demo-devices test lint typecheck unit unit-asyncio deps venv bench install clean-demo deb test-deb
 
 # A venv with the package and its test extras; rebuilt when pyproject.toml changes.
 $(BIN)/.installed: pyproject.toml
@@ -66,3 +66,18 @@ bench: venv deps
 
 install:
 	tools/install.sh
+
+# The Debian package (docs/install.md, "Debian package"): dpkg-buildpackage on a copy of the tree under DEB_DIR,
+# then lintian; the build tools are installed with apt-get when missing.
+DEB_DIR ?= build/deb
+deb:
+	tools/deb/build.sh $(DEB_DIR)
+
+# The package built, installed into a throwaway Debian 12 root (debootstrap), run there against a simulator and
+# purged (tests/test_deb.py; minutes). The PyPI wheels the root installs offline are downloaded first.
+# debootstrap and man-db (lexgrog) are installed with apt-get when missing.
+test-deb: venv
+	command -v debootstrap >/dev/null && command -v lexgrog >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends debootstrap man-db >/dev/null; }
+	tools/deb/wheels.sh $(DEB_DIR)/wheels
+	GATEWAYD_TEST_DEB=1 GATEWAYD_DEB_WHEELS=$(abspath $(DEB_DIR))/wheels $(BIN)/pytest -q tests/test_deb.py

@@ -1,0 +1,1 @@
+"""Building gatewayd's Debian package (make deb): the dependency table, the build and wheel scripts."""
