@@ -240,6 +240,14 @@ async def test_gatewayctl_capture_errors_like_the_other_commands(tmp_path: Path,
         assert b"ended: the client asked to stop" in output
         header, _ = hex_log(early)
         assert "ended: the client asked to stop" in header[2]
+
+        # A reload that replaces the bus ends its capture (exit 1, the file complete up to then).
+        task = asyncio.create_task(capture(rig.socket, "plc", 60.0, early, io.StringIO(), io.StringIO()))
+        await until(running, 10.0, "the capture running")
+        rig.write_map(TCP_MAP.replace("timeout: 300ms", "timeout: 400ms"), port=plc.port)
+        rig.signal(signal.SIGHUP)
+        assert await asyncio.wait_for(task, 10.0) == 1
+        assert "ended: the bus was replaced by a reload" in hex_log(early)[0][2]
     rc, _, err = await run_ctl("capture", "plc", "--seconds", "1", "-o", str(out), "--socket", rig.socket)
     _, _, status_err = await run_ctl("status", "--socket", rig.socket)
     assert rc == 69 and "is gatewayd running?" in err
