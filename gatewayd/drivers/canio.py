@@ -425,8 +425,10 @@ class CanLink:
             self.frames_out += 1
             tap = self.tap
             if tap is not None:
-                tap(True, msg or can.Message(timestamp=time.time(), arbitration_id=arbitration_id, data=data,
-                                             is_extended_id=extended, is_remote_frame=remote, is_rx=False))
+                if msg is None:  # slcan: no Message was made to send it
+                    msg = can.Message(timestamp=time.time(), arbitration_id=arbitration_id, data=data,
+                                      is_extended_id=extended, is_remote_frame=remote, is_rx=False)
+                tap(True, msg)
 
     def _stop_receiving(self) -> None:
         if self._fd is not None and self._loop is not None and not self._loop.is_closed():
