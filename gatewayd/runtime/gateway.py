@@ -70,7 +70,8 @@ class Gateway:
         plan = health.plan_of(config)
         if plan is None:
             return
-        self._health = HealthWriter(plan, config.gateway.shm, self.status, self._observer, self._scheduler)
+        # Not the map segments' observer: the zenoh publisher reads the health segment itself, once a period.
+        self._health = HealthWriter(plan, config.gateway.shm, self.status, None, self._scheduler)
         self._health.start()
 
     async def _reload_health(self, new: Config) -> None:

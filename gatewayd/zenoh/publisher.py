@@ -12,7 +12,8 @@ The worker thread owns the session: it opens it (a client retries with a backoff
 declares the node's NN token, per to_ros topic a publisher (a zenoh-ext AdvancedPublisher with a cache of
 `depth` samples where the mapping says transient_local) and its MP token, per to_device topic a subscription
 (gatewayd.zenoh.commands), with a health segment a /diagnostics publisher (its DiagnosticArray: one status per
-device and per bus, gatewayd.health; no bridge node needed) and, with `fleet: {robot}`, the fleet queryables
+device and per bus, gatewayd.health, read from the health segment by this thread once a period; no bridge
+node needed) and, with `fleet: {robot}`, the fleet queryables
 (gatewayd.zenoh.queries). Then it turns noted samples into CDR + attachment puts and fleet values, and writes
 accepted commands into their segments. Once open, zenoh itself reconnects to a router that went away and
 re-declares everything.
@@ -42,6 +43,7 @@ from gatewayd.model import Config, Direction, Quality, Ros2Settings, RosQos, Seg
 from gatewayd.ros.convert import diagnostic_array, to_message
 from gatewayd.shm import client
 from gatewayd.shm.layout import Layout, layout_of
+from gatewayd.shm.peer import Peer
 from gatewayd.shm.segment import Segment as ShmSegment
 from gatewayd.zenoh import attachment, fleet, keyexpr, liveliness
 from gatewayd.zenoh.commands import CommandIntake
@@ -84,13 +86,13 @@ class _HealthOut:
     publisher, GID and own sample count."""
 
     plan: health.HealthPlan
-    layout: Layout
     key: str
     hash: str
+    peer: Peer
     publisher: Any = None
     gid: bytes = b""
     count: int = 0
-    sent: tuple[int, Quality] = (0, Quality.NOT_YET)  # the picture last put, and its quality (a stop: COMM_LOST)
+    due: float = 0.0  # time.monotonic() of the next put
 
 
 @dataclass(slots=True)
@@ -161,7 +163,8 @@ class ZenohPublisher:
                 fqn, msgtype, _ = DIAGNOSTICS
                 type_hash = self._store.hash(msgtype)
                 key = keyexpr.data_key(self._ros2.domain_id, fqn, msgtype, type_hash)
-                self._health = _HealthOut(health_plan, layout_of(health_plan.segment), key, type_hash)
+                peer = Peer(health_plan.segment.name, layout_of(health_plan.segment))
+                self._health = _HealthOut(health_plan, key, type_hash, peer)
         self._fleet: dict[str, tuple[str, Segment, Layout]] = {}
         if settings.robot is not None:
             self._fleet = {s.name: (keyexpr.fleet_key(settings.robot, d.name, s.name), s, layout_of(s))
@@ -251,11 +254,12 @@ class ZenohPublisher:
                     if not self._open():
                         self._stopping.wait(self._backoff.next_delay())
                     continue
-                self._wake.wait()
+                self._wake.wait(self._health_wait())
                 self._wake.clear()
                 with self._lock:
                     self._woken = False
                 self._drain()
+                self._put_health()
         finally:
             self._close()
 
@@ -360,10 +364,6 @@ class ZenohPublisher:
             out = self._outs.get(name)
             if out is not None and noted.seq != out.sent_seq and noted.seq > 0 and _subscribed(out.publisher):
                 self._send(out, noted)
-            h = self._health
-            if (h is not None and h.publisher is not None and name == h.plan.segment.name
-                    and (noted.seq, noted.quality) != h.sent and _subscribed(h.publisher)):
-                self._send_health(h, noted)
             fleet_pub = self._fleet_pubs.get(name)
             if fleet_pub is not None and _subscribed(fleet_pub):
                 self._push_fleet(name, noted)
@@ -393,17 +393,40 @@ class ZenohPublisher:
             log.info("segment sent as its ROS message again", segment=topic.segment.name)
             out.failing = None
 
-    def _send_health(self, h: _HealthOut, noted: Noted) -> None:
-        """The health picture as diagnostic_msgs/DiagnosticArray on /diagnostics (a stop's COMM_LOST: STALE)."""
-        problem = health.problem_of(noted.quality, noted.seq > 0, 0.0, 1.0)  # we are the daemon: never silent
-        statuses = health.diagnostics(h.plan, h.layout.unpack(noted.data) if noted.seq > 0 else None, problem)
-        msgtype = DIAGNOSTICS[1]
-        payload = self._store.serialize(msgtype, diagnostic_array(statuses, noted.stamp_ns or time.time_ns()))
+    def _health_wait(self) -> float | None:
+        """Seconds until the next /diagnostics put is due (None: no health segment)."""
+        h = self._health
+        if h is None or h.publisher is None:
+            return None
+        return max(0.0, h.due - time.monotonic())
+
+    def _put_health(self) -> None:
+        """Once a period, while someone listens: the health segment as diagnostic_msgs/DiagnosticArray on
+        /diagnostics (every entry STALE with the reason when it cannot be read or gatewayd stopped)."""
+        h = self._health
+        now = time.monotonic()
+        if h is None or h.publisher is None or now < h.due:
+            return
+        h.due = now + h.plan.period
+        if not _subscribed(h.publisher):
+            return
+        try:
+            sample = h.peer.read()
+        except SegmentError as exc:
+            statuses = health.diagnostics(h.plan, None, f"health segment: {exc}")
+            stamp = time.time_ns()
+        else:
+            meta = sample.meta
+            written = meta.update_wall_ns != 0
+            silent = (time.monotonic_ns() - meta.heartbeat_mono_ns) / 1e9
+            problem = health.problem_of(meta.quality, written, silent, health.silent_after(h.plan))
+            statuses = health.diagnostics(h.plan, sample.values if written else None, problem)
+            stamp = meta.update_wall_ns or time.time_ns()
+        payload = self._store.serialize(DIAGNOSTICS[1], diagnostic_array(statuses, stamp))
         assert self._ros2 is not None
         h.count += 1
-        att = attachment.encode(attachment.Attachment(h.count, noted.stamp_ns, h.gid), self._ros2.attachment)
+        att = attachment.encode(attachment.Attachment(h.count, stamp, h.gid), self._ros2.attachment)
         h.publisher.put(payload, attachment=att)
-        h.sent = (noted.seq, noted.quality)
         self.stats.samples += 1
 
     def _push_fleet(self, name: str, noted: Noted) -> None:
@@ -447,7 +470,7 @@ class ZenohPublisher:
         if self._health is not None and self._health.publisher is not None:
             self._health.publisher.undeclare()
             self._health.publisher = None
-            self._health.sent = (0, Quality.NOT_YET)
+            self._health.peer.close()
         for fpub in self._fleet_pubs.values():
             fpub.undeclare()
         self._outs.clear()
