@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gatewayd.config import loads
-from gatewayd.drivers.serial_line import SerialLine
+from gatewayd.drivers.bms import serial_line
 from gatewayd.model import SerialBus
 from tests.rig import REPO
 from tests.test_serial_driver import Recorder
@@ -53,7 +53,7 @@ async def test_cli_prints_ready_answers_and_toggles_the_event_on_sigusr1(tmp_pat
                        str(tmp_path / "map.yaml"))
         bus = config.buses[0]
         assert isinstance(bus, SerialBus)
-        line = SerialLine(bus)
+        line = serial_line(bus)
         await line.open()
         driver = line.attach(config.devices[0])
         sink = Recorder()

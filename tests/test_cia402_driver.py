@@ -18,7 +18,7 @@ import pytest
 
 from gatewayd.codecs.cia402 import to_counts
 from gatewayd.drivers.canopen_bus import CanopenNetwork
-from gatewayd.drivers.cia402 import DriveGroup
+from gatewayd.drivers.cia402 import DriveGroup, canopen_network
 from gatewayd.errors import DeviceError, DeviceTimeout
 from gatewayd.model import CanopenBus, Device, DeviceProtocol, Quality, Result, Value
 from tests.rig import until
@@ -78,7 +78,7 @@ async def bench(options: dict[str, Any] | None = None, sync: float | None = None
     ch = channel()
     sim = SimDrives(ch, nodes, eds)
     sim.start()
-    net = CanopenNetwork(CanopenBus("can0", "virtual", ch, sync=sync, timeout=0.2))
+    net = canopen_network(CanopenBus("can0", "virtual", ch, sync=sync, timeout=0.2))
     await net.open()
     driver = net.attach(device(options, kind))
     assert isinstance(driver, DriveGroup)

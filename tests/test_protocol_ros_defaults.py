@@ -18,8 +18,7 @@ from gatewayd.config import loads
 from gatewayd.config.reading import Report
 from gatewayd.config.rosmap import check_default_mapping
 from gatewayd.config.yamlmarks import ScalarNode
-from gatewayd.drivers.bms import DalyDriver, Reading
-from gatewayd.drivers.serial_line import SerialLine
+from gatewayd.drivers.bms import DalyDriver, Reading, serial_line
 from gatewayd.model import SerialBus
 from gatewayd.ros.convert import to_message
 from gatewayd.shm.layout import layout_of
@@ -85,7 +84,7 @@ def test_battery_state_has_one_nan_cell_temperature_per_cell(tmp_path: Path) -> 
     (segment,) = device.segments
     bus = config.buses[0]
     assert isinstance(bus, SerialBus)
-    driver = SerialLine(bus).attach(device)  # no IO: values() only turns a reading into the segment's values
+    driver = serial_line(bus).attach(device)  # no IO: values() only turns a reading into the segment's values
     assert isinstance(driver, DalyDriver)
     reading = Reading(26.4, -3.0, 40.0, 50.0, 50.0, 80.0, 12, 0, True, True, 0, (3.3,) * 8, (24.0, 25.5))
     values = driver.values(reading, time.monotonic(), time.time())

@@ -20,7 +20,7 @@ from gatewayd.codecs import daly, jbd
 from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import BinaryFormat, encode_binary, encode_record
 from gatewayd.config import loads
-from gatewayd.drivers.bms import DalyDriver, FramesDriver, JbdDriver
+from gatewayd.drivers.bms import DalyDriver, FramesDriver, JbdDriver, serial_line
 from gatewayd.drivers.serial_line import SerialLine
 from gatewayd.errors import DeviceTimeout, FrameError, TransportError
 from gatewayd.model import Config, Quality, SerialBus, Value
@@ -86,7 +86,7 @@ async def _within(seconds: float, cond: object) -> None:
 async def line(tmp_path: Path) -> AsyncIterator[SerialLine]:
     bus = _config(tmp_path, "jbd").buses[0]
     assert isinstance(bus, SerialBus)
-    line = SerialLine(bus)
+    line = serial_line(bus)
     yield line
     await line.close()
 
@@ -293,7 +293,7 @@ def test_fuzz_driver_receive_path_never_raises(tmp_path_factory: pytest.TempPath
     assert isinstance(bus, SerialBus)
 
     async def run() -> None:
-        line = SerialLine(bus)
+        line = serial_line(bus)
         driver = line.attach(config.devices[0])
         sink = Recorder()
         driver._sink = sink  # type: ignore[attr-defined]  # start() needs an open port; only received() is fuzzed
@@ -320,7 +320,7 @@ async def test_rs485_modes_a_pty_cannot_do_fail_clearly(tmp_path: Path, mode: st
         "timeout: 200ms}", f"timeout: 200ms, rs485: {{mode: {mode}}}}}")
     bus = loads(text, str(tmp_path / "map.yaml")).buses[0]
     assert isinstance(bus, SerialBus) and bus.rs485 is not None
-    line = SerialLine(bus)
+    line = serial_line(bus)
     async with BmsSim("jbd", tmp_path / "tty", _battery()):
         with pytest.raises(TransportError, match=f"rs485 mode {mode} is not possible on this port"):
             await line.open()

@@ -42,7 +42,7 @@ from gatewayd.codecs.frames import (
 from gatewayd.drivers.energy import EnergyCounter, state_path
 from gatewayd.drivers.serial_line import LineDriver, SerialLine, Step
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
-from gatewayd.model import Array, Device, Direction, Field, Prim, Scalar, String, Value
+from gatewayd.model import Array, Device, Direction, Field, Prim, Scalar, SerialBus, String, Value
 from gatewayd.protocols.bms import BmsSettings
 from gatewayd.protocols.frames import BinaryRecord, FramesSettings, TextRecord
 from gatewayd.types import SampleDriver, Sink
@@ -57,6 +57,11 @@ _BITS = {name: 1 << i for i, name in enumerate(jbd.PROTECTION_BITS)}
 _OVERVOLTAGE = _BITS["cell_overvoltage"] | _BITS["pack_overvoltage"]
 _OVERHEAT = _BITS["charge_overtemperature"] | _BITS["discharge_overtemperature"]
 _COLD = _BITS["charge_undertemperature"] | _BITS["discharge_undertemperature"]
+
+
+def serial_line(bus: SerialBus) -> SerialLine:
+    """The SampleBus of a `kind: serial` bus: its line, making JBD, Daly and frames drivers."""
+    return SerialLine(bus, create_driver)
 
 
 def create_driver(line: SerialLine, device: Device) -> SampleDriver:

@@ -92,8 +92,9 @@ class CanopenNetwork:
 
     reconnects_in_place = False  # a device's driver is started again after the bus returns
 
-    def __init__(self, bus: CanopenBus) -> None:
+    def __init__(self, bus: CanopenBus, make_driver: Callable[[Device, CanopenNetwork], SampleDriver]) -> None:
         self.config = bus
+        self._make_driver = make_driver  # the CiA 402 driver (gatewayd.drivers.cia402.DriveGroup)
         self.link = CanLink.of(bus)
         self.network: canopen.Network | None = None
         self.syncs_sent = 0
@@ -195,9 +196,7 @@ class CanopenNetwork:
 
     def attach(self, device: Device) -> SampleDriver:
         """The driver of a CiA 402 device (diff_drive or cia402_drive) on this bus; no IO yet."""
-        from gatewayd.drivers.cia402 import DriveGroup
-
-        return DriveGroup(device, self)
+        return self._make_driver(device, self)
 
     def _detach_network(self) -> None:
         if self._feed is not None:

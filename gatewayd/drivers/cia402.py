@@ -35,7 +35,7 @@ from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.drivers.cia402_node import Drive
 from gatewayd.drivers.cia402_settings import DriveSettings
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
-from gatewayd.model import Device, Quality, Result, Value
+from gatewayd.model import CanopenBus, Device, Quality, Result, Value
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.types import Sink
 
@@ -43,6 +43,11 @@ log = structlog.get_logger()
 
 CONTROL_KEYS = ("quick_stop", "disable", "fault_reset", "enable")  # the order they are acted on
 TPDOS_PER_DRIVE = 2
+
+
+def canopen_network(bus: CanopenBus) -> CanopenNetwork:
+    """The SampleBus of a `kind: canopen` bus: its network, making CiA 402 drivers."""
+    return CanopenNetwork(bus, DriveGroup)
 
 
 class DriveGroup:

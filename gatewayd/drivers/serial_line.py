@@ -50,8 +50,9 @@ class SerialLine:
 
     reconnects_in_place = False  # a device's driver is started again after the bus returns
 
-    def __init__(self, bus: SerialBus) -> None:
+    def __init__(self, bus: SerialBus, make_driver: Callable[[SerialLine, Device], SampleDriver]) -> None:
         self.bus = bus
+        self._make_driver = make_driver  # the protocols' driver factory (gatewayd.drivers.bms.create_driver)
         self.lock = asyncio.Lock()
         self._edge = SerialEdge(bus, self._received, self._lost)
         self.where = self._edge.where
@@ -90,9 +91,7 @@ class SerialLine:
 
     def attach(self, device: Device) -> SampleDriver:
         """A driver for `device` on this line (no IO), by the protocol its map gives (jbd, daly, frames)."""
-        from gatewayd.drivers.bms import create_driver
-
-        return create_driver(self, device)
+        return self._make_driver(self, device)
 
     def listen(self, listener: Listener) -> None:
         """Give `listener` every byte received from now on."""

@@ -36,6 +36,7 @@ from gatewayd.codecs.cia402 import from_counts
 from gatewayd.config import load
 from gatewayd.drivers.canio import CanLink
 from gatewayd.drivers.canopen_bus import CanopenNetwork
+from gatewayd.drivers.cia402 import canopen_network
 from gatewayd.model import Bus, CanopenBus
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm.client import unlink
@@ -169,7 +170,7 @@ def _carries(contents: list[bytes], seq: Any, last: int) -> Any:
 
 def _made(buses: list[CanopenNetwork], bus: Bus) -> CanopenNetwork:
     assert isinstance(bus, CanopenBus)
-    buses.append(CanopenNetwork(bus))
+    buses.append(canopen_network(bus))
     return buses[-1]
 
 
