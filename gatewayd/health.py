@@ -20,7 +20,6 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gatewayd.drivers.cia402_settings import DriveSettings
 from gatewayd.model import (
     REGISTER_BUS_KINDS,
     Bus,
@@ -194,12 +193,26 @@ def _device_entry(config: Config, device: Device) -> Entry:
     if kind == "modbus":
         return Entry(device.name, kind, f"unit {device.unit_id} on {port}", unit=device.unit_id)
     if kind in ("diff_drive", "cia402_drive"):
-        drives = DriveSettings.of(device).drives
-        nodes = ", ".join(f"{d.role} node {d.node}" for d in drives)
-        return Entry(device.name, "cia402", f"{nodes} on {port}", roles=tuple(d.role for d in drives))
+        drives = _drives(device)
+        nodes = ", ".join(f"{role} node {node}" for role, node in drives)
+        return Entry(device.name, "cia402", f"{nodes} on {port}", roles=tuple(role for role, _ in drives))
     if kind in ("jbd", "daly"):
         return Entry(device.name, "bms", f"{kind} on {port}")
     return Entry(device.name, kind if kind in _DEVICE_KINDS else "frames", f"{kind} on {port}")
+
+
+def _drives(device: Device) -> list[tuple[str, object]]:
+    """(role, node id) of a CiA 402 device's drives: from its typed settings (`drives`, objects with `role` and
+    `node`) or, where the protocol still keeps plain options, from `drives: {left: {node: 2}}`."""
+    if device.protocol is None:
+        return []
+    typed = getattr(device.protocol.settings, "drives", None)
+    if isinstance(typed, tuple):
+        return [(str(getattr(d, "role", "drive")), getattr(d, "node", None)) for d in typed]
+    drives = device.protocol.option("drives")
+    if not isinstance(drives, Mapping):
+        return []
+    return [(str(role), spec.get("node") if isinstance(spec, Mapping) else None) for role, spec in drives.items()]
 
 
 # ---------------------------------------------------------------------------------------------------------------
