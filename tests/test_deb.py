@@ -120,8 +120,9 @@ def test_package_contents(deb: Path) -> None:
         text = re.sub(r".\x08", "", run(["man", "-l", "-Tutf8", str(tree / "usr/share/man" / page)], 30))  # overstrike
         assert "NAME" in text and all(o in text.replace("\u2010", "-") for o in options), text[:2000]
         whatis = run(["lexgrog", str(tree / "usr/share/man" / page)], 30)
-        assert "parses as a manual page" in whatis, whatis
-    tags = run(["lintian", "--info", "--display-info", "--pedantic", "--fail-on", "error,warning,info,pedantic",
+        assert f': "{page.split("/")[1].split(".")[0]} - ' in whatis, whatis  # NAME as whatis reads it
+    # Not --fail-on info: lintian 2.116 exits 2 for an overridden or masked info tag it does not print.
+    tags = run(["lintian", "--info", "--display-info", "--pedantic", "--fail-on", "error,warning",
                 str(deb)], 300)
     assert not [t for t in tags.splitlines() if re.match(r"[EWIPX]: ", t)], tags
 
