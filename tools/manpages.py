@@ -18,7 +18,8 @@ import types
 from collections.abc import Callable
 from pathlib import Path
 
-from build_manpages.manpage import Manpage  # Debian's python3-argparse-manpage (PyPI: argparse-manpage)
+# Debian's python3-argparse-manpage (PyPI: argparse-manpage), a build dependency: not in the venv, no stubs.
+from build_manpages.manpage import Manpage  # type: ignore[import-not-found]
 
 BUILD_ABSENT = ("posix_ipc",)
 
