@@ -301,7 +301,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--socket")
     sp.add_argument("--json", action="store_true")
     sp = add("capture", cmd_capture, "capture a bus's frames from the running daemon into a file (docs/capture.md)")
-    sp.add_argument("bus")
+    sp.add_argument("bus", help="the bus's name in the map (gatewayctl status lists them)")
     sp.add_argument("--seconds", type=_seconds, required=True, metavar="N", help="how long (at most 3600)")
     sp.add_argument("-o", "--output", required=True, metavar="FILE",
                     help="CAN: FILE.asc (Vector ASC) or FILE.log (candump -L); Modbus and serial: a hex log")
