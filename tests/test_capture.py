@@ -27,7 +27,7 @@ from gatewayd.ctl.main import main
 from gatewayd.drivers.mbap import MbapDriver
 from gatewayd.model import Encoding, ModbusRtuBus, ModbusTcpBus, Parity, Register, Table
 from gatewayd.protocols.dbc import load_codecs
-from gatewayd.runtime.capture import QUEUE_LIMIT, Captures, tap_point
+from gatewayd.runtime.capture import LINE_BYTES, QUEUE_BYTES, QUEUE_LIMIT, Captures, tap_point
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.registers import RegisterBus
 from gatewayd.shm import client
@@ -281,6 +281,17 @@ async def test_a_client_that_does_not_keep_up_costs_dropped_frames_not_the_bus(t
     assert sum(len(line.get("f", ())) for line in lines) == QUEUE_LIMIT
     assert lines[-1]["end"] == "seconds" and lines[-1]["dropped"] == 100 and lines[-1]["frames"] == QUEUE_LIMIT
     assert driver.tap is None and captures.running == {}
+
+    # Bounded in bytes too (a serial read may hold 8 KiB): 1 MiB queued at most, lines kept short for the client.
+    started = captures.start({"cmd": "capture", "bus": "plc", "seconds": 0.05})
+    assert not isinstance(started, dict) and driver.tap is not None
+    for _ in range(300):
+        driver.tap(False, bytes(8192))
+    async with contextlib.aclosing(started.lines()) as stream:
+        raw = [line async for line in stream]
+    end = json.loads(raw[-1])
+    assert end["frames"] == QUEUE_BYTES // 8192 and end["dropped"] == 300 - QUEUE_BYTES // 8192
+    assert max(len(line) for line in raw) < 2 * LINE_BYTES
 
 
 def test_hex_framing_cuts_the_mbap_stream_and_checks_uart_frames() -> None:

@@ -42,8 +42,10 @@ log = structlog.get_logger()
 MAX_SECONDS = 3600.0  # the longest capture
 MAX_CAPTURES = 4  # at once, one per bus at most (the control socket serves 16 clients)
 QUEUE_LIMIT = 8192  # frames held between two flushes; beyond, frames are dropped and counted
+QUEUE_BYTES = 1 << 20  # bytes held between two flushes (a serial read may hold up to 8 KiB)
 FLUSH = 0.1  # seconds between two lines of frames
-LINE_FRAMES = 1024  # frames per streamed line at most
+LINE_FRAMES = 1024  # frames per streamed line at most ...
+LINE_BYTES = 256 * 1024  # ... and about this many bytes of hex (gatewayctl reads lines of up to 4 MiB)
 
 CAN_KINDS = frozenset({"can", "canopen"})
 FRAMINGS = {"modbus_tcp": "mbap", "modbus_udp": "mbap_udp", "modbus_rtu": "rtu", "modbus_rtu_over_tcp": "rtu"}
@@ -179,6 +181,7 @@ class Capture:
         self._owner = owner
         self._point = point
         self._queue: collections.deque[tuple[float, bool, Any]] = collections.deque()
+        self._queued = 0  # bytes in the queue (byte taps only: CAN frames are bounded by their count)
         self._stopped = asyncio.Event()
         self._reason = "seconds"
         self._closed = False
@@ -189,9 +192,10 @@ class Capture:
 
     def _tap_bytes(self, sent: bool, data: bytes) -> None:
         queue = self._queue
-        if len(queue) >= QUEUE_LIMIT:
+        if len(queue) >= QUEUE_LIMIT or self._queued + len(data) > QUEUE_BYTES:
             self.dropped += 1
             return
+        self._queued += len(data)
         queue.append((time.time(), sent, bytes(data)))
 
     def _tap_frame(self, sent: bool, msg: Any) -> None:
@@ -243,16 +247,28 @@ class Capture:
                           "ended": time.time()}).encode()
 
     def _flush(self) -> list[bytes]:
+        """The queued frames as lines of at most LINE_FRAMES frames and about LINE_BYTES of hex."""
         queue = self._queue
         taken = len(queue)  # what is there now; frames the tap adds meanwhile wait for the next flush
-        encode = _encode_frame if self.framing == "can" else _encode_bytes
+        can = self.framing == "can"
         lines: list[bytes] = []
-        while taken:
-            n = min(taken, LINE_FRAMES)
-            taken -= n
-            batch = [encode(*queue.popleft()) for _ in range(n)]
-            self.frames += n
+        batch: list[list[Any]] = []
+        size = 0
+        for _ in range(taken):
+            stamp, sent, item = queue.popleft()
+            if can:
+                batch.append(_encode_frame(stamp, sent, item))
+                size += 48
+            else:
+                self._queued -= len(item)
+                batch.append(_encode_bytes(stamp, sent, item))
+                size += 2 * len(item) + 24
+            if len(batch) >= LINE_FRAMES or size >= LINE_BYTES:
+                lines.append(json.dumps({"f": batch}).encode())
+                batch, size = [], 0
+        if batch:
             lines.append(json.dumps({"f": batch}).encode())
+        self.frames += taken
         return lines
 
     def stop(self, reason: str) -> None:
