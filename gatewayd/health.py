@@ -201,18 +201,11 @@ def _device_entry(config: Config, device: Device) -> Entry:
     return Entry(device.name, kind if kind in _DEVICE_KINDS else "frames", f"{kind} on {port}")
 
 
-def _drives(device: Device) -> list[tuple[str, object]]:
-    """(role, node id) of a CiA 402 device's drives: from its typed settings (`drives`, objects with `role` and
-    `node`) or, where the protocol still keeps plain options, from `drives: {left: {node: 2}}`."""
-    if device.protocol is None:
-        return []
-    typed = getattr(device.protocol.settings, "drives", None)
-    if isinstance(typed, tuple):
-        return [(str(getattr(d, "role", "drive")), getattr(d, "node", None)) for d in typed]
-    drives = device.protocol.option("drives")
-    if not isinstance(drives, Mapping):
-        return []
-    return [(str(role), spec.get("node") if isinstance(spec, Mapping) else None) for role, spec in drives.items()]
+def _drives(device: Device) -> list[tuple[str, int]]:
+    """(role, node id) of a CiA 402 device's drives, from its DriveSettings (read by attribute: this module needs
+    the model only, for the generated ROS 2 node that imports it)."""
+    drives = getattr(device.protocol.settings if device.protocol is not None else None, "drives", ())
+    return [(str(spec.role), int(spec.node)) for spec in drives]
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -597,22 +597,14 @@ REGISTER_BUS_KINDS = frozenset({"modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp
 class DeviceProtocol:
     """What a non-register device speaks and its protocol's own settings, already checked by config.
 
-    `kind` picks the driver (`jbd`, `daly`, `frames` on a serial bus; `diff_drive`/`cia402` on canopen; `dbc`
-    on can). `settings` is the protocol's own frozen, typed settings object, defined with its parser in
-    gatewayd/protocols/<protocol>.py (`BmsSettings`, `FramesSettings`); the driver takes it as it is.
-    `options` are the settings of the protocols not yet moved there (CANopen, DBC) as plain values (paths
-    already resolved against the map's directory), which their driver modules turn into typed settings.
+    `kind` picks the driver (`jbd`, `daly`, `frames` on a serial bus; `diff_drive`/`cia402_drive` on canopen;
+    `dbc` on can; a plugin's own). `settings` is the protocol's frozen, typed settings object, defined with its
+    parser in gatewayd/protocols/<protocol>.py (`BmsSettings`, `FramesSettings`, `DriveSettings`,
+    `DbcSettings`); the driver takes it as it is.
     """
 
     kind: str
     settings: object = None
-    options: tuple[tuple[str, Value], ...] = ()
-
-    def option(self, name: str, default: Value | None = None) -> Value | None:
-        for key, value in self.options:
-            if key == name:
-                return value
-        return default
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from gatewayd.config import load, validate
 from gatewayd.model import Direction, Prim, Scalar, String
+from gatewayd.protocols.cia402 import DriveSettings, NodeSpec
 from gatewayd.shm.layout import layout_of
 
 DATA = Path(__file__).parent / "data"
@@ -45,10 +46,10 @@ def test_the_issue_form_is_accepted_with_paths_relative_to_the_map(tmp_path: Pat
     wheels = config.device("wheels")
     assert [s.name for s in wheels.segments] == ["wheel_cmd", "wheel_ctl", "wheel_state"]
     assert wheels.protocol is not None and wheels.protocol.kind == "diff_drive"
-    drives = wheels.protocol.option("drives")
-    assert isinstance(drives, dict)
-    assert drives["right"] == {"node": 3, "invert": True, "eds": str((tmp_path / "drives" / "servo.eds").resolve())}
-    assert wheels.protocol.option("gear_ratio") == 20.0 and wheels.protocol.option("encoder_cpr") == 4096
+    settings = DriveSettings.of(wheels)
+    assert settings.drives[1] == NodeSpec("right", 3, (tmp_path / "drives" / "servo.eds").resolve(), invert=True)
+    assert settings.gear_ratio == 20.0 and settings.encoder_cpr == 4096
+    assert settings.given == {"gear_ratio", "wheel_radius", "track_width", "encoder_cpr"}
     cmd, ctl, state = wheels.segments
     assert cmd.direction is Direction.TO_DEVICE and cmd.deadman == 0.2
     assert [(f.name, f.point and f.point.key, f.safe) for f in cmd.fields] == [
@@ -107,8 +108,8 @@ def test_wheels_command_form_sdo_fields_and_single_drive(tmp_path: Path) -> None
     assert [s.name for s in spindle.segments] == ["spindle_cmd", "spindle_ctl", "spindle_state"]
     assert spindle.segments[0].fields[0].point is not None
     assert spindle.segments[0].fields[0].point.key == "drive.velocity"
-    drives = spindle.protocol.option("drives") if spindle.protocol else None
-    assert drives == {"drive": {"node": 9, "invert": False}}  # no eds: the shipped generic servo
+    assert DriveSettings.of(spindle).drives == (NodeSpec("drive", 9),)  # no eds: the shipped generic servo
+    assert DriveSettings.of(spindle).drives[0].eds_file == SHIPPED
 
 
 def test_two_diff_drives_without_prefixes_collide_at_their_profile(tmp_path: Path) -> None:

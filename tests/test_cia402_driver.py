@@ -6,6 +6,7 @@ that normally owns it (gatewayd/runtime/device.py) is tested through the daemon 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 from collections.abc import AsyncIterator, Mapping
@@ -21,6 +22,7 @@ from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.drivers.cia402 import DriveGroup, canopen_network
 from gatewayd.errors import DeviceError, DeviceTimeout
 from gatewayd.model import CanopenBus, Device, DeviceProtocol, Quality, Result, Value
+from gatewayd.protocols.cia402 import DriveSettings, NodeSpec, SdoPoll
 from tests.rig import until
 from tools.sim.cia402 import EDS, SimDrives
 
@@ -64,13 +66,12 @@ def channel() -> str:
 
 
 def device(options: dict[str, Any] | None = None, kind: str = "diff_drive") -> Device:
-    opts: dict[str, Any] = {
-        "drives": {"left": {"node": 2}, "right": {"node": 3, "invert": True}},
-        "gear_ratio": 20.0, "encoder_cpr": 4096, "wheel_radius": 0.1, "track_width": 0.5,
-        "boot_timeout": 0.5, "heartbeat_timeout": 0.3,
-    }
-    opts.update(options or {})
-    return Device("wheels", "can0", 0, 0.1, (), protocol=DeviceProtocol(kind, options=tuple(opts.items())))
+    """A device with these DriveSettings (`options`: fields to change)."""
+    settings = DriveSettings(kind, (NodeSpec("left", 2), NodeSpec("right", 3, invert=True)), gear_ratio=20.0,
+                             encoder_cpr=4096, wheel_radius=0.1, track_width=0.5, boot_timeout=0.5,
+                             heartbeat_timeout=0.3)
+    return Device("wheels", "can0", 0, 0.1, (),
+                  protocol=DeviceProtocol(kind, dataclasses.replace(settings, **(options or {}))))
 
 
 async def bench(options: dict[str, Any] | None = None, sync: float | None = None, eds: Path = EDS,
@@ -290,8 +291,7 @@ async def test_cyclic_synchronous_velocity_mode_takes_rpdos_on_sync() -> None:
 
 async def test_a_third_party_eds_works_the_same() -> None:
     """A vendor EDS (four PDOs each, other spellings, extra objects) boots and drives alike."""
-    b = await bench(eds=ACME, options={"drives": {"left": {"node": 2, "eds": str(ACME)},
-                                                  "right": {"node": 3, "eds": str(ACME), "invert": True}}})
+    b = await bench(eds=ACME, options={"drives": (NodeSpec("left", 2, ACME), NodeSpec("right", 3, ACME, True))})
     try:
         assert b.sim[2].raw(0x1A00, 1) == 0x60410010
         assert b.sim[2].raw(0x1803, 1) & 0x80000000 and b.sim[2].raw(0x1403, 1) & 0x80000000
@@ -302,8 +302,7 @@ async def test_a_third_party_eds_works_the_same() -> None:
 
 async def test_sdo_polled_fields_and_single_drive_profile() -> None:
     """cia402_drive: one drive under role `drive`; an SDO-polled value arrives scaled at each cycle."""
-    opts = {"drives": {"drive": {"node": 5}}, "sdo": {"bus_voltage": {"drive": "drive", "index": 0x6079,
-                                                                       "subindex": 0, "scale": 0.001}}}
+    opts = {"drives": (NodeSpec("drive", 5),), "sdo": (SdoPoll("bus_voltage", "drive", 0x6079, 0, 0.001),)}
     b = await bench(options=opts, nodes=(5,), kind="cia402_drive")
     try:
         await b.driver.cycle()

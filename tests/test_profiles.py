@@ -299,8 +299,9 @@ def test_gatewayctl_profiles_lists_every_built_in_kind_with_its_keys_and_segment
 ) -> None:
     """The BMS protocols, the CiA 402 drives and DBC devices are listed the way the YAML profiles are: how a map
     selects them, every key their parser accepts, and the segments a device of that kind gets."""
-    from gatewayd.config import can_devices, serial_devices
+    from gatewayd.config import serial_devices
     from gatewayd.config.builtins import KINDS
+    from gatewayd.protocols import cia402 as can_devices
     from gatewayd.protocols import dbc as can_dbc
 
     # Every kind the parsers accept is listed, and nothing else.

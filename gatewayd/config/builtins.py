@@ -1,7 +1,7 @@
 """The device kinds built into gatewayd that a map names like a profile: `protocol: jbd|daly|frames` on a serial
 bus, `profile: diff_drive|cia402_drive` on a canopen bus, `dbc:` on a can bus — for `gatewayctl profiles`.
 
-Their keys are the parsers' own lists (config/serial_devices.py, config/can_devices.py, protocols/dbc.py), so
+Their keys are the parsers' own lists (config/serial_devices.py, protocols/cia402.py, protocols/dbc.py), so
 the listing cannot drift from what a map may say. The segments a kind generates are shown by parsing a small
 example device through the real loader: the names, directions, ROS types and fields are the ones a map with
 those settings gets. `frames` and `dbc` devices take their segments from the map (and the DBC file), so they
@@ -13,9 +13,9 @@ from __future__ import annotations
 import textwrap
 from dataclasses import dataclass
 
-from gatewayd.config import can_devices, loads, serial_devices
+from gatewayd.config import loads, serial_devices
 from gatewayd.model import Config, Device, Segment, type_name
-from gatewayd.protocols import dbc
+from gatewayd.protocols import cia402, dbc
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,12 +47,12 @@ KINDS: tuple[BuiltinKind, ...] = (
                 "records, fixed binary packets), fields taken by index, regex or offset", serial_devices.FRAMES_KEYS,
                 "docs/devices/bms.md", segments_from="the map's `segments:` (fields from the frame)"),
     BuiltinKind("diff_drive", "profile: diff_drive", "canopen", "two CiA 402 drives as one differential drive "
-                "(Twist or wheel speeds in, JointState out), deadman and quick stop", can_devices.DIFF_KEYS,
+                "(Twist or wheel speeds in, JointState out), deadman and quick stop", cia402.DIFF_KEYS,
                 "docs/devices/canopen.md",
                 example="{bus: can0, profile: diff_drive, drives: {left: {node: 2}, right: {node: 3, invert: true}}, "
                         "wheel_radius: 0.1, track_width: 0.5}"),
     BuiltinKind("cia402_drive", "profile: cia402_drive", "canopen", "one CiA 402 drive in profile velocity (or CSV) "
-                "mode, deadman and quick stop", can_devices.SINGLE_KEYS, "docs/devices/canopen.md",
+                "mode, deadman and quick stop", cia402.SINGLE_KEYS, "docs/devices/canopen.md",
                 example="{bus: can0, profile: cia402_drive, node: 2}"),
     BuiltinKind("dbc", "dbc: FILE", "can", "raw CAN frames described by a DBC file (chargers, BMSs, sensors), "
                 "signals as fields, commands sent cyclically", dbc.DEVICE_KEYS, "docs/devices/can_dbc.md",

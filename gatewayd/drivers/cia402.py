@@ -33,9 +33,9 @@ from gatewayd.codecs import cia402 as sw
 from gatewayd.drivers.canio import BatchSink
 from gatewayd.drivers.canopen_bus import CanopenNetwork
 from gatewayd.drivers.cia402_node import Drive
-from gatewayd.drivers.cia402_settings import DriveSettings
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
 from gatewayd.model import CanopenBus, Device, Quality, Result, Value
+from gatewayd.protocols.cia402 import DriveSettings
 from gatewayd.ratelog import RateLimitedLog
 from gatewayd.types import Sink
 
@@ -90,7 +90,7 @@ class DriveGroup:
         self.drives = {}
         limits: list[float] = []
         for spec in self.settings.drives:
-            od = await asyncio.to_thread(canopen.import_od, str(spec.eds), spec.node)
+            od = await asyncio.to_thread(canopen.import_od, str(spec.eds_file), spec.node)
             drive = Drive(spec, self.settings, od, self.net, self)
             drive.subscribe()
             self.drives[spec.role] = drive

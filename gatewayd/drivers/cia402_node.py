@@ -29,9 +29,9 @@ import structlog
 from gatewayd.codecs import cia402 as sw
 from gatewayd.drivers.canopen_bus import NMT_RESET_COMMUNICATION, NMT_START, CanopenNetwork
 from gatewayd.drivers.cia402_plan import Plan, Write, configuration, final_values
-from gatewayd.drivers.cia402_settings import DriveSettings, NodeSpec
 from gatewayd.errors import DeviceError, DeviceTimeout, TransportError
 from gatewayd.model import Value
+from gatewayd.protocols.cia402 import DriveSettings, NodeSpec
 
 log = structlog.get_logger()
 

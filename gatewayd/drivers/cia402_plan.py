@@ -14,8 +14,8 @@ import canopen
 
 from gatewayd.codecs import cia402 as sw
 from gatewayd.codecs.pdo import Entry, Layout, entry
-from gatewayd.drivers.cia402_settings import DriveSettings
 from gatewayd.model import CanopenBus
+from gatewayd.protocols.cia402 import DriveSettings
 
 DISABLED = 0x80000000  # PDO COB-ID bit 31: PDO not valid
 TYPE_EVENT = 255  # asynchronous, device-profile specific: on change, event timer, inhibit time

@@ -1,4 +1,5 @@
-"""Devices on CAN buses: CiA 402 drives on `kind: canopen` (profile diff_drive or cia402_drive), DBC on `kind: can`.
+"""The CiA 402 protocol: drives on `kind: canopen` buses (profile diff_drive or cia402_drive), their typed settings
+(`DriveSettings`, which the driver takes as they are), how the map gives them, and their `--expand` form.
 
     wheels:
       bus: can0
@@ -13,15 +14,15 @@
 Every EDS is loaded here, with canopen's own reader, so a missing or unreadable file, or one that lacks an
 object the driver maps (controlword, statusword, target and actual velocity, position, PDO parameters,
 heartbeat objects), is a located error of the map. Every key is documented in docs/devices/canopen.md; the
-options handed to the driver are read by gatewayd/drivers/cia402_settings.py.
+segments a profile makes are gatewayd/protocols/cia402_segments.py's.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gatewayd.config.cia402_segments import DEFAULT_JOINTS, JOINT_NAME_LENGTH, Polled, Shape, names, segments
 from gatewayd.config.devices import UNGUARDED, WRITERS
 from gatewayd.config.durations import duration as format_duration
 from gatewayd.config.hints import did_you_mean
@@ -41,7 +42,8 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
-from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment, Value
+from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment
+from gatewayd.protocols.cia402_segments import DEFAULT_JOINTS, JOINT_NAME_LENGTH, Polled, Shape, names, segments
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
@@ -79,6 +81,70 @@ REQUIRED_OBJECTS: dict[int, str] = {
 }
 MAPPED = (0x6040, 0x60FF, 0x6041, 0x606C, 0x6064)
 SDO_TYPES = {p.value: p for p in Prim if p is not Prim.CHAR}
+SHIPPED_EDS = Path(__file__).resolve().parent.parent / "data" / "drives" / "servo.eds"
+TIMING = ("heartbeat", "consumer_timeout", "heartbeat_timeout", "event_timer", "inhibit", "boot_timeout")
+NUMBERS = ("gear_ratio", "wheel_radius", "track_width", "max_wheel_speed", "max_speed")
+
+
+@dataclass(frozen=True, slots=True)
+class NodeSpec:
+    """One drive of the device: its role (`left`, `right`, or `drive`), node id, EDS file (None: the shipped
+    generic servo EDS) and direction."""
+
+    role: str
+    node: int
+    eds: Path | None = None
+    invert: bool = False
+
+    @property
+    def eds_file(self) -> Path:
+        """The EDS the driver reads."""
+        return self.eds or SHIPPED_EDS
+
+
+@dataclass(frozen=True, slots=True)
+class SdoPoll:
+    """A slow value read by SDO every poll: field point key `sdo.<name>`, value = raw * scale."""
+
+    name: str
+    role: str
+    index: int
+    subindex: int
+    scale: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class DriveSettings:
+    """Everything the CiA 402 driver needs beyond the bus: drives, mechanics, PDO timing, heartbeats.
+
+    `given` names the settings the map wrote (the others are these defaults): `--expand` writes those back."""
+
+    kind: str
+    drives: tuple[NodeSpec, ...]
+    gear_ratio: float = 1.0
+    encoder_cpr: int = 4096
+    mode: int = 3
+    wheel_radius: float = 0.1
+    track_width: float = 0.5
+    command: str = "twist"  # diff_drive: twist (linear/angular) or wheels (left/right)
+    max_wheel_speed: float | None = None
+    max_speed: float | None = None  # cia402_drive: the command's limit (rad/s)
+    heartbeat: float = 0.1  # each drive's own heartbeat period (0x1017)
+    heartbeat_timeout: float = 0.35  # gatewayd's loss time for a drive's heartbeat
+    consumer_timeout: float = 0.5  # each drive's loss time for gatewayd's heartbeat (0x1016)
+    event_timer: float = 0.02  # TPDO event timer without SYNC (0x1800.5)
+    inhibit: float = 0.001  # TPDO inhibit time (0x1800.3)
+    boot_timeout: float = 2.0
+    sdo: tuple[SdoPoll, ...] = ()
+    given: frozenset[str] = frozenset()
+
+    @classmethod
+    def of(cls, device: Device) -> DriveSettings:
+        """The settings of a device whose protocol kind is diff_drive or cia402_drive."""
+        settings = device.protocol.settings if device.protocol is not None else None
+        if not isinstance(settings, DriveSettings):
+            raise ValueError(f"device {device.name} has no CiA 402 settings")
+        return settings
 
 
 def parse_can_device(
@@ -102,7 +168,7 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
     check_keys(report, node, path, DIFF_KEYS if diff else SINGLE_KEYS)
     bus = get_str(report, node, "bus", path, required=True)
     drives = _drives(report, node, path, context) if diff else _single(report, node, path, context)
-    options: list[tuple[str, Value]] = []
+    given: dict[str, float | int] = {}
     ok = drives is not None
     for key, lo, hi in (("gear_ratio", 1e-6, 1e6), ("wheel_radius", 1e-4, 100.0), ("track_width", 1e-3, 100.0),
                         ("max_wheel_speed", 1e-6, 1e6), ("max_speed", 1e-6, 1e6)):
@@ -110,7 +176,7 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
             value = _positive(report, node, key, path, lo, hi)
             ok = ok and value is not False
             if isinstance(value, float):
-                options.append((key, value))
+                given[key] = value
     cpr = get_int(report, node, "encoder_cpr", path, 1, 1 << 24)
     mode = get_int(report, node, "mode", path, 0, 127)
     if mode is not None and mode not in MODES:
@@ -139,15 +205,35 @@ def _drive_device(report: Report, name: str, node: MapNode, path: str, profile: 
                     "mode expects a SYNC every cycle (many drives take no new target, or fault, without one)",
                     f"give buses.{bus} a sync period, e.g. sync: 10ms, or use mode 3")
     shape = Shape(profile, prefix, tuple(drives), command or "twist",
-                  _option(options, "max_wheel_speed" if diff else "max_speed"), deadman, stale, polled, joints)
+                  _float(given.get("max_wheel_speed" if diff else "max_speed")), deadman, stale, polled, joints)
     _register(context, node, path, shape)
-    options += [("drives", {role: dict(spec) for role, spec in drives.items()}), ("command", command or "twist"),
-                ("sdo", sdo), *timing]
+    given.update(timing)
     if cpr is not None:
-        options.append(("encoder_cpr", cpr))
+        given["encoder_cpr"] = cpr
     if mode is not None:
-        options.append(("mode", mode))
-    return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, options=tuple(options)))
+        given["mode"] = mode
+    settings = _settings(profile, tuple(drives.values()), command or "twist", sdo, given)
+    return Device(name, bus, 0, poll, segments(shape), protocol=DeviceProtocol(profile, settings))
+
+
+def _settings(profile: str, drives: tuple[NodeSpec, ...], command: str, sdo: tuple[SdoPoll, ...],
+              given: dict[str, float | int]) -> DriveSettings:
+    """The driver's settings: what the map gave, the defaults for the rest."""
+    d = DriveSettings(profile, drives)
+
+    def number(key: str, default: float) -> float:
+        return float(given.get(key, default))
+
+    return DriveSettings(
+        profile, drives, gear_ratio=number("gear_ratio", d.gear_ratio), encoder_cpr=int(given.get("encoder_cpr",
+        d.encoder_cpr)), mode=int(given.get("mode", d.mode)), wheel_radius=number("wheel_radius", d.wheel_radius),
+        track_width=number("track_width", d.track_width), command=command,
+        max_wheel_speed=_float(given.get("max_wheel_speed")), max_speed=_float(given.get("max_speed")),
+        heartbeat=number("heartbeat", d.heartbeat), heartbeat_timeout=number("heartbeat_timeout", d.heartbeat_timeout),
+        consumer_timeout=number("consumer_timeout", d.consumer_timeout),
+        event_timer=number("event_timer", d.event_timer), inhibit=number("inhibit", d.inhibit),
+        boot_timeout=number("boot_timeout", d.boot_timeout), sdo=sdo, given=frozenset(given),
+    )
 
 
 def _deadman_warning(report: Report, node: MapNode, path: str, deadman: float) -> None:
@@ -157,11 +243,8 @@ def _deadman_warning(report: Report, node: MapNode, path: str, deadman: float) -
                 f"writer advances the writer sequence; {UNGUARDED}", WRITERS)
 
 
-def _option(options: list[tuple[str, Value]], key: str) -> float | None:
-    for name, value in options:
-        if name == key and isinstance(value, float):
-            return value
-    return None
+def _float(value: float | int | None) -> float | None:
+    return None if value is None else float(value)
 
 
 def _positive(report: Report, node: MapNode, key: str, path: str, lo: float, hi: float) -> float | bool | None:
@@ -178,8 +261,8 @@ def _positive(report: Report, node: MapNode, key: str, path: str, lo: float, hi:
     return float(number)
 
 
-def _timing(report: Report, node: MapNode, path: str) -> list[tuple[str, Value]] | None:
-    out: list[tuple[str, Value]] = []
+def _timing(report: Report, node: MapNode, path: str) -> dict[str, float] | None:
+    out: dict[str, float] = {}
     ok = True
     limits = {"heartbeat": (0.001, 65.535), "consumer_timeout": (0.001, 65.535), "heartbeat_timeout": (0.001, 60.0),
               "event_timer": (0.001, 65.535), "inhibit": (0.0, 6.5535), "boot_timeout": (0.01, 60.0)}
@@ -195,9 +278,8 @@ def _timing(report: Report, node: MapNode, path: str) -> list[tuple[str, Value]]
                          "CANopen times are 16-bit counts of ms (inhibit: of 100 us)")
             ok = False
         else:
-            out.append((key, value))
-    given = {key: float(value) for key, value in out if isinstance(value, int | float)}
-    beat, loss = given.get("heartbeat", 0.1), given.get("heartbeat_timeout")
+            out[key] = value
+    beat, loss = out.get("heartbeat", 0.1), out.get("heartbeat_timeout")
     if loss is not None and loss <= beat:
         report.error(value_of(report, node, "heartbeat_timeout", path) or node, join(path, "heartbeat_timeout"),
                      f"heartbeat_timeout {loss:g} s must be longer than the drives' heartbeat {beat:g} s")
@@ -256,13 +338,13 @@ def _register(context: Context, node: MapNode, path: str, shape: Shape) -> None:
 # -- drives and their EDS files -----------------------------------------------------------------------------------
 
 
-def _drives(report: Report, node: MapNode, path: str, context: Context) -> dict[str, dict[str, Value]] | None:
+def _drives(report: Report, node: MapNode, path: str, context: Context) -> dict[str, NodeSpec] | None:
     mapping = get_map(report, node, "drives", path, required=True)
     if mapping is None:
         return None
     dpath = join(path, "drives")
     check_keys(report, mapping, dpath, ROLES)
-    drives: dict[str, dict[str, Value]] = {}
+    drives: dict[str, NodeSpec] = {}
     specs: dict[str, MapNode] = {}
     ok = True
     for role in ROLES:
@@ -273,25 +355,25 @@ def _drives(report: Report, node: MapNode, path: str, context: Context) -> dict[
             ok = False
             continue
         spec = as_map(report, entry.value, join(dpath, role))
-        parsed = _drive(report, spec, join(dpath, role), context) if spec is not None else None
+        parsed = _drive(report, role, spec, join(dpath, role), context) if spec is not None else None
         ok = ok and parsed is not None
         if parsed is not None and spec is not None:
             drives[role], specs[role] = parsed, spec
-    if ok and drives["left"]["node"] == drives["right"]["node"]:
+    if ok and drives["left"].node == drives["right"].node:
         at = value_of(report, specs["right"], "node", dpath) or specs["right"]
-        report.error(at, join(dpath, "right.node"), f"node {drives['right']['node']} is also the left drive's",
+        report.error(at, join(dpath, "right.node"), f"node {drives['right'].node} is also the left drive's",
                      "every CANopen node has its own id")
         ok = False
     return drives if ok else None
 
 
-def _single(report: Report, node: MapNode, path: str, context: Context) -> dict[str, dict[str, Value]] | None:
-    parsed = _drive(report, node, path, context, keys=False)
+def _single(report: Report, node: MapNode, path: str, context: Context) -> dict[str, NodeSpec] | None:
+    parsed = _drive(report, "drive", node, path, context, keys=False)
     return None if parsed is None else {"drive": parsed}
 
 
-def _drive(report: Report, spec: MapNode, path: str, context: Context, keys: bool = True
-           ) -> dict[str, Value] | None:
+def _drive(report: Report, role: str, spec: MapNode, path: str, context: Context, keys: bool = True
+           ) -> NodeSpec | None:
     if keys:
         check_keys(report, spec, path, DRIVE_KEYS)
     node_id = get_int(report, spec, "node", path, 1, 127, required=True)
@@ -299,10 +381,7 @@ def _drive(report: Report, spec: MapNode, path: str, context: Context, keys: boo
     eds = _eds(report, spec, path, context)
     if node_id is None or eds is False:
         return None
-    out: dict[str, Value] = {"node": node_id, "invert": bool(invert)}
-    if isinstance(eds, str):
-        out["eds"] = eds
-    return out
+    return NodeSpec(role, node_id, Path(eds) if isinstance(eds, str) else None, bool(invert))
 
 
 def _eds(report: Report, spec: MapNode, path: str, context: Context) -> str | bool | None:
@@ -355,14 +434,14 @@ def _unmappable(od: Any) -> list[tuple[int, int]]:
 # -- SDO-polled fields --------------------------------------------------------------------------------------------
 
 
-def _sdo(report: Report, node: MapNode, path: str, drives: dict[str, dict[str, Value]], diff: bool
-         ) -> tuple[tuple[Polled, ...], dict[str, Value] | None]:
+def _sdo(report: Report, node: MapNode, path: str, drives: dict[str, NodeSpec], diff: bool
+         ) -> tuple[tuple[Polled, ...], tuple[SdoPoll, ...] | None]:
     mapping = get_map(report, node, "sdo", path)
     if mapping is None:
-        return (), ({} if value_of(report, node, "sdo", path) is None else None)
+        return (), (() if value_of(report, node, "sdo", path) is None else None)
     spath = join(path, "sdo")
     polled: list[Polled] = []
-    options: dict[str, Value] = {}
+    polls: list[SdoPoll] = []
     ok = True
     for entry in mapping.entries:
         sub = join(spath, entry.name)
@@ -385,39 +464,28 @@ def _sdo(report: Report, node: MapNode, path: str, drives: dict[str, dict[str, V
             ok = False
             continue
         polled.append(Polled(entry.name, prim, unit))
-        options[entry.name] = {"drive": role, "index": index, "subindex": subindex or 0,
-                               "scale": 1.0 if scale is None else float(scale)}
-    return tuple(polled), (options if ok else None)
+        polls.append(SdoPoll(entry.name, role, index, subindex or 0, 1.0 if scale is None else float(scale)))
+    return tuple(polled), (tuple(polls) if ok else None)
 
 
 # -- writing a drive device back (`gatewayctl validate --expand`) -----------------------------------------------
 
-_DURATIONS = ("heartbeat", "heartbeat_timeout", "consumer_timeout", "event_timer", "inhibit", "boot_timeout")
-_NUMBERS = ("gear_ratio", "wheel_radius", "track_width", "max_wheel_speed", "max_speed")
-
-
 def render_device(device: Device) -> dict[str, Any]:
     """A diff_drive or cia402_drive device as map YAML that parses back to an equal Device."""
-    protocol = device.protocol
-    assert protocol is not None and protocol.kind in PROFILES
-    diff = protocol.kind == "diff_drive"
+    settings = DriveSettings.of(device)
+    diff = settings.kind == "diff_drive"
     command, _, state = device.segments
-    out: dict[str, Any] = {"bus": device.bus, "profile": protocol.kind}
-    drives = protocol.option("drives")
-    assert isinstance(drives, dict)
+    out: dict[str, Any] = {"bus": device.bus, "profile": settings.kind}
     if diff:
-        out["drives"] = {role: _drive_yaml(spec) for role, spec in drives.items()}
+        out["drives"] = {spec.role: _drive_yaml(spec) for spec in settings.drives}
     else:
-        out.update(_drive_yaml(drives["drive"]))
-    for key, value in protocol.options:
-        if key in _NUMBERS:
-            out[key] = value
-        elif key in _DURATIONS and isinstance(value, int | float):
-            out[key] = format_duration(float(value))
-        elif key in ("encoder_cpr", "mode"):
-            out[key] = value
+        out.update(_drive_yaml(settings.drives[0]))
+    for key in (*NUMBERS, *TIMING, "encoder_cpr", "mode"):
+        if key in settings.given:
+            value = getattr(settings, key)
+            out[key] = format_duration(float(value)) if key in TIMING else value
     if diff:
-        out["command"] = protocol.option("command")
+        out["command"] = settings.command
         joints = {role: state.field(f"{role}_joint").constant for role in ROLES}
         if tuple(joints.values()) != DEFAULT_JOINTS:
             out["joints"] = joints
@@ -425,28 +493,25 @@ def render_device(device: Device) -> dict[str, Any]:
     out["deadman"] = format_duration(command.deadman or DEFAULT_DEADMAN)
     out["poll"] = format_duration(device.poll)
     out["stale_after"] = format_duration(state.stale_after or DEFAULT_STALE)
-    sdo = protocol.option("sdo")
-    if isinstance(sdo, dict) and sdo:
-        out["sdo"] = {name: _sdo_yaml(name, spec, state, diff) for name, spec in sdo.items()}
+    if settings.sdo:
+        out["sdo"] = {poll.name: _sdo_yaml(poll, state, diff) for poll in settings.sdo}
     return out
 
 
-def _drive_yaml(spec: Value) -> dict[str, Any]:
-    assert isinstance(spec, dict)
-    out: dict[str, Any] = {"node": spec["node"]}
-    if spec.get("invert"):
+def _drive_yaml(spec: NodeSpec) -> dict[str, Any]:
+    out: dict[str, Any] = {"node": spec.node}
+    if spec.invert:
         out["invert"] = True
-    if "eds" in spec:
-        out["eds"] = spec["eds"]
+    if spec.eds is not None:
+        out["eds"] = str(spec.eds)
     return out
 
 
-def _sdo_yaml(name: str, spec: Value, state: Segment, diff: bool) -> dict[str, Any]:
-    assert isinstance(spec, dict)
-    field = state.field(name)
-    out: dict[str, Any] = {"index": spec["index"], "subindex": spec["subindex"], "scale": spec["scale"]}
+def _sdo_yaml(poll: SdoPoll, state: Segment, diff: bool) -> dict[str, Any]:
+    field = state.field(poll.name)
+    out: dict[str, Any] = {"index": poll.index, "subindex": poll.subindex, "scale": poll.scale}
     if diff:
-        out["drive"] = spec["drive"]
+        out["drive"] = poll.role
     if isinstance(field.type, Scalar):
         out["type"] = field.type.prim.value
     if field.unit is not None:
