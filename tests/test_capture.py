@@ -18,6 +18,7 @@ from typing import Any
 import can
 import pytest
 
+from gatewayd import drivers
 from gatewayd.codecs import jbd
 from gatewayd.codecs.mbap import encode_adu
 from gatewayd.config import load
@@ -25,9 +26,9 @@ from gatewayd.ctl.capture import CHECKS, Frame, LineFramer, MbapFramer, capture
 from gatewayd.ctl.control_client import open_stream
 from gatewayd.ctl.main import main
 from gatewayd.drivers.mbap import MbapDriver
-from gatewayd.model import Encoding, ModbusRtuBus, ModbusTcpBus, Parity, Register, Table
+from gatewayd.model import REGISTER_BUS_KINDS, Encoding, ModbusRtuBus, ModbusTcpBus, Parity, Register, Table
 from gatewayd.protocols.dbc import load_codecs
-from gatewayd.runtime.capture import LINE_BYTES, QUEUE_BYTES, QUEUE_LIMIT, Captures, tap_point
+from gatewayd.runtime.capture import LINE_BYTES, QUEUE_BYTES, QUEUE_LIMIT, Captures, framing, tap_point
 from gatewayd.runtime.link import BusLink
 from gatewayd.runtime.registers import RegisterBus
 from gatewayd.shm import client
@@ -330,3 +331,19 @@ async def test_uart_capture_of_a_daly_bms_checks_every_frame(tmp_path: Path) -> 
     got = [f for f in frames if f[1] == "rx"]
     assert len(sent) >= 5 and len(got) > len(sent)  # a cell-voltage request is answered by several frames
     assert {f[2] for f in frames} == {"sum-ok"} and all(len(f[3]) == 13 and f[3][0] == 0xA5 for f in frames)
+
+
+def test_every_bus_of_the_demo_map_has_a_tap_point_and_a_framing() -> None:
+    """Each kind of bus the demo runs (Modbus TCP, RTU, CANopen over slcan, a JBD UART) offers its tap where
+    runtime/capture.py looks for it (no IO: drivers open nothing before `open()`)."""
+    config = load(REPO / "etc" / "gatewayd.yaml")
+    found = {}
+    for bus in config.buses:
+        sample = RegisterBus(bus, drivers.create(bus)) if bus.kind in REGISTER_BUS_KINDS else \
+            drivers.create_sample_bus(bus)
+        point = tap_point(BusLink(bus, sample))
+        assert point is not None and point.tap is None, bus.name
+        found[bus.name] = (type(point).__name__, framing(config, bus.name))
+    assert found == {"plc": ("MbapDriver", "mbap"), "arm": ("MbapDriver", "mbap"),
+                     "rs485": ("ModbusRtuDriver", "rtu"), "can0": ("CanLink", "can"),
+                     "bms_uart": ("SerialEdge", "jbd")}
