@@ -130,13 +130,15 @@ async def test_modbus_tcp_capture_pairs_requests_and_replies_by_transaction_id(t
             for args, code in (({"bus": "plc", "seconds": 1}, "busy"), ({"bus": "nope", "seconds": 1}, "unknown_bus"),
                                ({"bus": "plc", "seconds": 0}, "bad_request"),
                                ({"bus": "plc", "seconds": "1; rm"}, "bad_request"),
+                               ({"bus": "plc", "seconds": 10**400}, "bad_request"),
+                               ({"bus": "plc", "seconds": float("nan")}, "bad_request"),
                                ({"bus": ["plc"], "seconds": 1}, "unknown_bus")):
                 reply, stream = await open_stream(rig.socket, "capture", **args)
                 stream.close()
                 assert reply["ok"] is False and reply["code"] == code, (args, reply)
             assert await task == 0
             captures = (await rig.status())["captures"]
-            assert captures["running"] == {} and captures["served"] == 1 and captures["refused"] == 5
+            assert captures["running"] == {} and captures["served"] == 1 and captures["refused"] == 7
 
     header, frames = hex_log(out)
     assert "bus plc (modbus_tcp, framing mbap)" in header[0]

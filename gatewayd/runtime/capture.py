@@ -95,11 +95,16 @@ def framing(config: Config, bus_name: str) -> str:
 
 
 def _seconds(value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise CaptureRefused("bad_request", f"seconds must be a number in (0, {MAX_SECONDS:g}], not {value!r}"[:200])
-    if not 0 < value <= MAX_SECONDS:
-        raise CaptureRefused("bad_request", f"seconds must be in (0, {MAX_SECONDS:g}], not {value:g}")
-    return float(value)
+    """A request's seconds, in (0, MAX_SECONDS]; CaptureRefused for anything else (NaN, a 400-digit integer)."""
+    seconds = math.nan
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        try:
+            seconds = float(value)
+        except OverflowError:  # an integer beyond any float
+            seconds = math.inf
+    if not 0 < seconds <= MAX_SECONDS:
+        raise CaptureRefused("bad_request", f"seconds must be a number in (0, {MAX_SECONDS:g}], not {repr(value)[:40]}")
+    return seconds
 
 
 class Captures:
@@ -156,11 +161,6 @@ class Captures:
         """The capture has removed its tap."""
         if self.running.get(capture.bus) is capture:
             del self.running[capture.bus]
-
-    def stop_all(self, reason: str) -> None:
-        """End every capture (the daemon stops)."""
-        for capture in list(self.running.values()):
-            capture.stop(reason)
 
     def status(self) -> dict[str, Any]:
         """For the daemon's status: captures running (bus -> frames, dropped), served and refused."""
