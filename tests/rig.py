@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gatewayd import health
 from gatewayd.config import load
 from gatewayd.ctl.control_client import request
 from gatewayd.shm.client import unlink
@@ -57,6 +58,20 @@ async def until(cond: Callable[[], object], timeout: float = 5.0, what: str = "c
         await asyncio.sleep(0.02)
 
 
+def own_health(text: str, sfx: str) -> str:
+    """The map with a health segment of its own (`gatewayd_health_<sfx>`) unless it names one: the default
+    `gatewayd_health` would be shared by every daemon of the suite, each with its own map's layout. Added after
+    `gateway:` or, without that section, at the end, so the map's other lines keep their numbers below it."""
+    lines = text.splitlines(keepends=True)
+    if any(line.lstrip().startswith("health:") for line in lines):
+        return text
+    own = f"  health: {{segment: gatewayd_health_{sfx}}}\n"
+    for i, line in enumerate(lines):
+        if line.rstrip() == "gateway:":
+            return "".join([*lines[: i + 1], own, *lines[i + 1 :]])
+    return text + ("" if text.endswith("\n") else "\n") + "gateway:\n" + own
+
+
 class Rig:
     """Writes the map, starts `gatewayd` as a subprocess, tears everything down (segments included)."""
 
@@ -71,7 +86,7 @@ class Rig:
         self.proc: subprocess.Popen[bytes] | None = None
 
     def write_map(self, template: str, **subs: Any) -> None:
-        self.map_path.write_text(template.format(sfx=self.sfx, **subs))
+        self.map_path.write_text(own_health(template.format(sfx=self.sfx, **subs), self.sfx))
 
     def name(self, base: str) -> str:
         return f"{base}_{self.sfx}"
@@ -139,6 +154,8 @@ class Rig:
     def clean(self) -> None:
         for _, segment in self.config.segments():
             unlink(segment.name)
+        for name in health.segment_names(self.config):
+            unlink(name)
 
     async def __aenter__(self) -> Rig:
         await self.start()

@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from gatewayd.config import load, loads, validate
 from gatewayd.config.ctypes_parse import parse_type
 from gatewayd.config.durations import UNITS, parse_duration
-from gatewayd.config.hints import Invalid
 from gatewayd.errors import ConfigError, Problem
+from gatewayd.hints import Invalid
 from gatewayd.model import (
     Array,
     Config,

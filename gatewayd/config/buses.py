@@ -9,7 +9,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from gatewayd import protocols
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
     Report,
@@ -26,6 +25,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import (
     Bus,
     CanBus,

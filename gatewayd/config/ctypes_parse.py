@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 
-from gatewayd.config.hints import Invalid, did_you_mean
+from gatewayd.hints import Invalid, did_you_mean
 from gatewayd.model import Array, CType, Prim, Scalar, String, StructType, Time
 
 MAX_STRING = 1024

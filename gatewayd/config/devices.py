@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from gatewayd.config.buses import SERIAL_KINDS
 from gatewayd.config.checks import Sites
 from gatewayd.config.fields import parse_field
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
     Report,
@@ -25,6 +24,7 @@ from gatewayd.config.reading import (
 )
 from gatewayd.config.rosmap import parse_ros
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import Device, Direction, Field, Segment, StructType, WriteFc
 
 DEVICE_KEYS = ("bus", "unit_id", "poll", "write_fc", "max_gap", "timeout", "segments")

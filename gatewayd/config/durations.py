@@ -6,7 +6,7 @@ import re
 from decimal import Decimal
 from fractions import Fraction
 
-from gatewayd.config.hints import Invalid
+from gatewayd.hints import Invalid
 
 UNITS: dict[str, Fraction] = {
     "us": Fraction(1, 1_000_000),

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 from gatewayd.config.checks import Sites, overlapping_writes
 from gatewayd.config.devices import SETTING_KEYS, Settings, Writes, check_unit, parse_segment, parse_settings
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.params import Parameter, check_value, parse_parameters, references, substitute
 from gatewayd.config.profiles import LoadedProfile, ProfileLibrary
@@ -34,6 +33,7 @@ from gatewayd.config.scope import DeviceScope
 from gatewayd.config.structs import StructTable
 from gatewayd.config.wire import MAX_ADDRESS, TABLE_KEYS
 from gatewayd.config.yamlmarks import Entry, MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import Device, Segment
 
 PROFILE_KEYS = ("description", "parameters", "types", "segments", *SETTING_KEYS)

@@ -16,7 +16,6 @@ from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
 
 from gatewayd.config.durations import parse_duration
-from gatewayd.config.hints import Invalid, did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
     Report,
@@ -31,6 +30,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import Entry, MapNode, Node, ScalarNode, SeqNode
+from gatewayd.hints import Invalid, did_you_mean
 from gatewayd.model import Prim
 
 PARAM_KEYS = ("type", "default", "unit", "min", "max", "description")

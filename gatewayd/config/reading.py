@@ -12,9 +12,9 @@ from collections.abc import Mapping, Sequence
 from typing import TypeVar
 
 from gatewayd.config.durations import parse_duration
-from gatewayd.config.hints import Invalid, did_you_mean
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
 from gatewayd.errors import Problem
+from gatewayd.hints import Invalid, did_you_mean
 
 E = TypeVar("E", bound=enum.Enum)
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.durations import duration
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.reading import Report, check_keys, describe, get_duration, get_str, join, value_of
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import Device, DeviceProtocol
 from gatewayd.protocols import bms, frames
 

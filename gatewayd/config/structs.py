@@ -13,11 +13,11 @@ from fractions import Fraction
 
 from gatewayd.config.compat import numeric_prim, read_problems
 from gatewayd.config.ctypes_parse import BUILTIN_NAMES, parse_type
-from gatewayd.config.hints import Invalid
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import Report, as_map, check_keys, describe, get_int, get_map, join, value_of
 from gatewayd.config.wire import MAX_ADDRESS, register_layout, span
 from gatewayd.config.yamlmarks import Entry, MapNode, Node, ScalarNode
+from gatewayd.hints import Invalid
 from gatewayd.model import CType, Encoding, Member, StructType, Table
 
 TYPE_KEYS = ("members", "span")

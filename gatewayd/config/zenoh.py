@@ -18,7 +18,6 @@ import ipaddress
 import re
 from pathlib import Path
 
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.reading import (
     Report,
     check_keys,
@@ -30,6 +29,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import Ros2Settings, ZenohSettings
 
 ZENOH_KEYS = ("mode", "connect", "listen", "ros2", "fleet", "config")

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.durations import duration
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import Report, get_duration, get_int, get_number, get_str, join, value_of
 from gatewayd.config.yamlmarks import MapNode, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import (
     Array,
     CType,

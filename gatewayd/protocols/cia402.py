@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING, Any
 
 from gatewayd.config.devices import UNGUARDED, WRITERS
 from gatewayd.config.durations import duration as format_duration
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
     Report,
@@ -42,6 +41,7 @@ from gatewayd.config.reading import (
     value_of,
 )
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import CanopenBus, Device, DeviceProtocol, Prim, Scalar, Segment
 from gatewayd.protocols.cia402_segments import DEFAULT_JOINTS, JOINT_NAME_LENGTH, Polled, Shape, names, segments
 

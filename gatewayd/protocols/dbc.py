@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING, Any
 from gatewayd.codecs.dbc import MessageCodec, compile_message
 from gatewayd.config.devices import parse_settings
 from gatewayd.config.durations import duration
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import IDENTIFIER, check_name
 from gatewayd.config.reading import (
     Report,
@@ -50,6 +49,7 @@ from gatewayd.config.structs import get_type
 from gatewayd.config.values import safe_value
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode, SeqNode
 from gatewayd.errors import GatewayError
+from gatewayd.hints import did_you_mean
 from gatewayd.model import (
     C_KEYWORDS,
     Device,

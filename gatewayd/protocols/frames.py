@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Any
 from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import ENCODINGS, BinaryField, BinaryFormat, TextFormat
 from gatewayd.config.durations import duration
-from gatewayd.config.hints import did_you_mean
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
     Report,
@@ -34,6 +33,7 @@ from gatewayd.config.reading import (
 from gatewayd.config.rosmap import parse_ros
 from gatewayd.config.structs import get_type
 from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
+from gatewayd.hints import did_you_mean
 from gatewayd.model import (
     Array,
     CType,

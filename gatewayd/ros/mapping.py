@@ -32,7 +32,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from gatewayd.config.hints import did_you_mean
+from gatewayd.hints import did_you_mean
 from gatewayd.model import (
     Array,
     CType,
