@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from gatewayd.model import (
-    REGISTER_BUS_KINDS,
     Bus,
     CanBus,
     CanopenBus,
@@ -32,6 +31,9 @@ from gatewayd.model import (
     Field,
     Member,
     ModbusRtuBus,
+    ModbusRtuOverTcpBus,
+    ModbusTcpBus,
+    ModbusUdpBus,
     Prim,
     Quality,
     Scalar,
@@ -88,6 +90,7 @@ _DEVICE_KINDS: dict[str, tuple[tuple[str, CType], ...]] = {
     "frames": (*_SERIAL_DEVICE, *_counters("records", "records_refused")),
     "cia402": _counters("sdo_errors", "incomplete_sync_cycles"),
     "dbc": _counters("frames_received", "wrong_length", "undecodable", "sent", "send_errors"),
+    "other": (),  # a plugin's kind (gatewayd.kinds): the counters every device has
 }
 DRIVE = StructType("gatewayd_health_drive", _members(
     ("node", _U8), ("alive", _BOOL), ("fault", _U16), *_counters("boots", "emcy", "bad_frames"),
@@ -100,6 +103,7 @@ _BUS_KINDS: dict[str, tuple[tuple[str, CType], ...]] = {
     "serial": (("utilisation", _F32), *_counters("rx_bytes", "tx_bytes", "opens"), ("last_error", String(TEXT))),
     "can": _counters("frames_in", "frames_out", "error_frames", "send_errors", "read_errors", "bad_lines",
                      "syncs_sent", "unknown_frames"),
+    "other": (),  # a plugin's kind (gatewayd.kinds): the counters every bus has
 }
 
 
@@ -176,13 +180,17 @@ def where(bus: Bus) -> str:
         return bus.device
     if isinstance(bus, CanopenBus | CanBus):
         return f"{bus.interface}:{bus.channel}"
-    return f"{bus.host}:{bus.port}"
+    if isinstance(bus, ModbusTcpBus | ModbusRtuOverTcpBus | ModbusUdpBus):
+        return f"{bus.host}:{bus.port}"
+    return bus.kind  # a plugin's kind: its settings are its own
 
 
 def _bus_kind(bus: Bus) -> str:
-    if bus.kind in REGISTER_BUS_KINDS:
+    if isinstance(bus, ModbusTcpBus | ModbusRtuBus | ModbusRtuOverTcpBus | ModbusUdpBus):
         return "modbus"
-    return "serial" if bus.kind == "serial" else "can"
+    if isinstance(bus, SerialBus):
+        return "serial"
+    return "can" if isinstance(bus, CanopenBus | CanBus) else "other"
 
 
 def _device_entry(config: Config, device: Device) -> Entry:
@@ -198,7 +206,9 @@ def _device_entry(config: Config, device: Device) -> Entry:
         return Entry(device.name, "cia402", f"{nodes} on {port}", roles=tuple(role for role, _ in drives))
     if kind in ("jbd", "daly"):
         return Entry(device.name, "bms", f"{kind} on {port}")
-    return Entry(device.name, kind if kind in _DEVICE_KINDS else "frames", f"{kind} on {port}")
+    if kind == "frames" or kind == "dbc":
+        return Entry(device.name, kind, f"{kind} on {port}")
+    return Entry(device.name, "other", f"{kind} on {port}")
 
 
 def _drives(device: Device) -> list[tuple[str, int]]:

@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 
 from gatewayd.config import validate
-from gatewayd.shm.client import unlink
+from gatewayd.model import Quality
+from gatewayd.shm.client import read_meta, unlink
 from tests.rig import suffix
 
 PLUGIN = Path(__file__).resolve().parent / "data" / "plugin"
@@ -26,7 +27,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 MAP = """\
 gateway:
-  health: {{enabled: false}}
+  health: {{segment: plugin_health_{sfx}}}
 buses:
   counters: {{kind: acme_counter, step: 5}}
 devices:
@@ -99,9 +100,12 @@ def test_an_installed_plugin_kind_validates_expands_and_runs(plugin_python: Path
             assert proc.poll() is None, (tmp_path / "daemon.log").read_text()
         assert len(seen) == 2, (tmp_path / "daemon.log").read_text()
         assert all(c > 100 and (c - 100) % 5 == 0 for c in seen)  # counts from `start` by the bus's `step`
+        health = read_meta(f"plugin_health_{sfx}")  # the health segment covers a plugin's kind too
+        assert health.quality is Quality.GOOD and health.seq >= 1
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)
         log.close()
         unlink(segment)
+        unlink(f"plugin_health_{sfx}")
     assert proc.returncode == 0

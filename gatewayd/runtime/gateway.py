@@ -10,9 +10,9 @@ from typing import Any
 
 import structlog
 
-from gatewayd import drivers, health
+from gatewayd import drivers, health, protocols
 from gatewayd.drivers.backoff import Backoff
-from gatewayd.model import REGISTER_BUS_KINDS, Bus, Config, Device, Quality
+from gatewayd.model import Bus, Config, Device, Quality
 from gatewayd.runtime.device import DeviceTask
 from gatewayd.runtime.health import HealthWriter
 from gatewayd.runtime.keeper import Observer
@@ -88,7 +88,7 @@ class Gateway:
     def _link(self, bus: Bus) -> BusLink:
         link = self._links.get(bus.name)
         if link is None or link.bus != bus:
-            if bus.kind in REGISTER_BUS_KINDS:
+            if protocols.registers(bus.kind):
                 link = BusLink(bus, RegisterBus(bus, self._factory(bus)))
             else:
                 link = BusLink(bus, self._sample_factory(bus))
