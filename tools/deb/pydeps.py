@@ -32,8 +32,9 @@ RECOMMENDS = {"uvloop": "python3-uvloop"}  # 0.17
 # Not in Debian 12, or (python-can) needed newer than Debian's 4.1 by cantools from PyPI: pip installs these into
 # /opt/gatewayd/venv. posix-ipc and eclipse-zenoh are compiled, so no architecture-independent package can carry them.
 PYPI = {"posix-ipc", "python-can", "canopen", "cantools", "rosbags", "eclipse-zenoh"}
-# Imported by the simulators and the tests only, never by the installed package.
-NOT_INSTALLED = {"pymodbus"}
+# Runtime dependencies the installed package does not need (none now: pymodbus, which only the simulators and the
+# tests import, is in pyproject's `sim` and `test` extras).
+NOT_INSTALLED: set[str] = set()
 
 
 def normalize(name: str) -> str:
