@@ -9,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
+from gatewayd import health
 from gatewayd.config import load
 from gatewayd.ctl.main import main
 from gatewayd.model import Direction, Quality
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
 from gatewayd.shm.segment import Segment
-from tests.rig import REPO, suffix
+from tests.rig import REPO, own_health, suffix
 
 MAP = """
 buses:
@@ -43,11 +44,13 @@ devices:
 def map_file(tmp_path: Path):
     sfx = suffix()
     path = tmp_path / "map.yaml"
-    path.write_text(MAP.format(sfx=sfx))
+    path.write_text(own_health(MAP.format(sfx=sfx), sfx))
     config = load(path)
     yield path, config, sfx
     for _, segment in config.segments():
         client.unlink(segment.name)
+    for name in health.segment_names(config):
+        client.unlink(name)
 
 
 def test_validate_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str], map_file) -> None:
@@ -74,7 +77,8 @@ def test_header_compiles(tmp_path: Path, map_file) -> None:
 
 
 def _serve(config, name: str, direction: Direction) -> Segment:
-    seg = next(s for _, s in config.segments() if s.name == name)
+    plan = health.plan_of(config)
+    seg = next(s for s in (*(s for _, s in config.segments()), plan.segment) if s.name == name)
     handle = Segment(layout_of(seg), direction, config.gateway.shm)
     handle.open()
     return handle
@@ -125,13 +129,15 @@ def test_dump_without_segments_says_unavailable(map_file, capsys: pytest.Capture
 
 
 def test_clean_removes_all_objects(map_file, capsys: pytest.CaptureFixture[str]) -> None:
-    """clean unlinks data, sidecar and semaphore of every segment of the map."""
+    """clean unlinks data, sidecar and semaphore of every segment of the map and of its health segment."""
     path, config, sfx = map_file
     _serve(config, f"st_{sfx}", Direction.TO_ROS).close()
+    _serve(config, f"gatewayd_health_{sfx}", Direction.TO_ROS).close()  # stands in for the daemon's health writer
     assert os.path.exists(f"/dev/shm/st_{sfx}")
     assert main(["clean", str(path)]) == 0
-    assert "removed 3 object(s)" in capsys.readouterr().out
-    for p in (f"st_{sfx}", f"st_{sfx}.meta", f"sem.st_{sfx}"):
+    assert "removed 6 object(s) of 3 segment(s)" in capsys.readouterr().out  # st, cmd (never made), health
+    for p in (f"st_{sfx}", f"st_{sfx}.meta", f"sem.st_{sfx}", f"gatewayd_health_{sfx}",
+              f"gatewayd_health_{sfx}.meta", f"sem.gatewayd_health_{sfx}"):
         assert not os.path.exists(f"/dev/shm/{p}")
 
 

@@ -11,14 +11,20 @@ from pathlib import Path
 
 import pytest
 
+from gatewayd import health
 from gatewayd.config import load
 from tests.rig import REPO
 
 DEMO_MAP = REPO / "etc" / "gatewayd.yaml"
 
 
-def _leftovers() -> list[str]:
-    names = [s.name for _, s in load(DEMO_MAP).segments()]
+def _leftovers(with_health: bool = True) -> list[str]:
+    """The demo's segments (and its health segment) still in /dev/shm, and its processes still running.
+
+    Before the demo the health segment does not count: its default name is every map's that keeps the default
+    (a test's daemon may have left it; the demo's daemon takes it over). After the demo it must be gone too."""
+    config = load(DEMO_MAP)
+    names = [s.name for _, s in config.segments()] + (list(health.segment_names(config)) if with_health else [])
     shm = set(os.listdir("/dev/shm"))
     left = [n for n in names for p in (n, f"{n}.meta", f"sem.{n}") if p in shm]
     procs = subprocess.run(["pgrep", "-f", "--config etc/gatewayd.yaml"],
@@ -28,8 +34,8 @@ def _leftovers() -> list[str]:
 
 @pytest.fixture
 def demo_free():
-    if _leftovers():
-        pytest.skip(f"a demo is already running here: {_leftovers()}")
+    if _leftovers(with_health=False):
+        pytest.skip(f"a demo is already running here: {_leftovers(with_health=False)}")
     if not (REPO / ".venv" / "bin" / "gatewayctl").exists():
         pytest.skip("the demo runs from the project's .venv (make builds it)")
     yield

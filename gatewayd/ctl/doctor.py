@@ -9,6 +9,7 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from gatewayd import health
 from gatewayd.model import Config
 
 SHM = Path("/dev/shm")
@@ -237,9 +238,12 @@ def segment_findings(config: Config, ros: str | None = None, sysctl: Path = SYSC
                      user if isinstance(user, RosUser) else None,
                      DEBIAN_PROTECTED_REGULAR if value is None else value, shm_dir)
     first_refused: Path | None = None
-    for _, segment in config.segments():
-        data = SHM / segment.name
-        for path in (data, SHM / f"{segment.name}.meta", SHM / f"sem.{segment.name}"):
+    # The health segment is only ever opened read-only by the generated nodes (never with robin_bridge's
+    # O_CREAT | O_RDWR), so only its owner and mode are checked, not the sticky-directory refusal.
+    read_only = set(health.segment_names(config))
+    for name in (*(segment.name for _, segment in config.segments()), *read_only):
+        data = SHM / name
+        for path in (data, SHM / f"{name}.meta", SHM / f"sem.{name}"):
             try:
                 st = path.stat()
             except FileNotFoundError:
@@ -247,7 +251,7 @@ def segment_findings(config: Config, ros: str | None = None, sysctl: Path = SYSC
                 continue
             who = f"{path}: owner {_user(st.st_uid)}:{_group(st.st_gid)} mode {stat.S_IMODE(st.st_mode):04o}"
             found = [f for f in [_permission_finding(path, st, who, checks)] if f is not None]
-            if path == data and _sticky_refuses(checks, st):
+            if path == data and name not in read_only and _sticky_refuses(checks, st):
                 assert checks.ros is not None
                 fix = (protected_regular_fix(checks.ros.name) if first_refused is None
                        else f"as for {first_refused} above")

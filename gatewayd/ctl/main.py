@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from gatewayd import health
 from gatewayd.config import validate
 from gatewayd.ctl import doctor, dump, write
 from gatewayd.ctl.control_client import request
@@ -244,14 +245,13 @@ def cmd_write(args: argparse.Namespace) -> int:
 
 
 def cmd_clean(args: argparse.Namespace) -> int:
-    """Unlink every segment, sidecar and semaphore of a map (the daemon itself never does)."""
+    """Unlink every segment, sidecar and semaphore of a map, and its health segment (the daemon never does)."""
     from gatewayd.shm.client import unlink
 
     config = _load(args, args.file)
-    removed = 0
-    for _, segment in config.segments():
-        removed += unlink(segment.name)
-    print(f"removed {removed} object(s) of {len(config.segments())} segment(s)")
+    names = [*(segment.name for _, segment in config.segments()), *health.segment_names(config)]
+    removed = sum(unlink(name) for name in names)
+    print(f"removed {removed} object(s) of {len(names)} segment(s)")
     return 0
 
 
