@@ -25,7 +25,7 @@ import pytest
 from gatewayd.ctl.main import main
 from gatewayd.shm import client
 from tests.cpeer import gcc_available
-from tests.rig import REPO, suffix
+from tests.rig import REPO, own_health, suffix
 
 SYSCTL = Path("/proc/sys/fs/protected_regular")
 SOURCE = Path(__file__).parent / "c" / "robin_open.c"
@@ -147,11 +147,11 @@ def setup(world: World) -> Iterator[Setup]:
     run_dir.mkdir()
     shutil.chown(run_dir, world.daemon_user)
     path = run_dir / "gatewayd.yaml"
-    path.write_text(MAP.format(group=world.group, sfx=sfx))
+    path.write_text(own_health(MAP.format(group=world.group, sfx=sfx), sfx))
     path.chmod(0o644)
     names = (f"gwtdoc_{sfx}", f"gwtdoc2_{sfx}")
     yield Setup(path, names, run_dir)
-    for name in names:
+    for name in (*names, f"gatewayd_health_{sfx}"):
         client.unlink(name)
 
 
