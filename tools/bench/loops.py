@@ -68,19 +68,26 @@ async def _enable_wheels(map_path: Path, ctl: str) -> None:
 
 
 Status = Callable[[], Awaitable[dict[str, Any]]]
+HEALTH = "gatewayd_health_bench"  # + the run's suffix: the benchmark's health segment
 
 
 @contextlib.asynccontextmanager
 async def warm_demo(tmp: Path, ports: dict[str, int], daemon_args: tuple[str, ...] = (),
-                    checkout: Path | None = None,
-                    extra_map: str = "") -> AsyncIterator[tuple[asyncio.subprocess.Process, Status]]:
+                    checkout: Path | None = None, extra_map: str = "",
+                    health: bool | None = True) -> AsyncIterator[tuple[asyncio.subprocess.Process, Status]]:
     """A gatewayd on a fresh demo copy, its wheels enabled and both holds running, every device GOOD and warm:
     (the daemon's process, its status); stopped and its segments removed on leaving. `checkout`: run the
     daemon of that tree (cwd and PYTHONPATH) instead of this one's. `extra_map`: YAML appended to the map
-    (more top-level sections, e.g. `metrics:`)."""
+    (more top-level sections, e.g. `metrics:`). `health`: the health segment on, under a name of its own (the
+    product's default, as the demo runs), or off (`gateway.health.enabled: false`); None leaves the map's
+    `gateway:` section as it is (for a checkout older than the health segment)."""
     sfx = suffix()
     map_path = tmp / f"{sfx}.yaml"
-    map_path.write_text(demo_copy(ports, str(tmp / "rs485"), sfx, tmp) + extra_map)
+    text = demo_copy(ports, str(tmp / "rs485"), sfx, tmp)
+    if health is not None:
+        setting = f"{{segment: {HEALTH}{sfx}}}" if health else "{enabled: false}"
+        text = text.replace("\ngateway:\n", f"\ngateway:\n  health: {setting}\n", 1)
+    map_path.write_text(text + extra_map)
     config = load(map_path)
     socket = str(tmp / f"{sfx}.sock")
     log = open(tmp / f"{sfx}.log", "wb")  # noqa: SIM115 - closed below, after the child is gone
@@ -122,6 +129,7 @@ async def warm_demo(tmp: Path, ports: dict[str, int], daemon_args: tuple[str, ..
         log.close()
         for _, segment in config.segments():
             unlink(segment.name)
+        unlink(f"{HEALTH}{sfx}")
 
 
 async def measure(tmp: Path, ports: dict[str, int], loop: str, seconds: float) -> tuple[float, str]:

@@ -2,6 +2,7 @@
 
     python -m tools.bench.robot [--base REV] [--seconds 30] [--reps 3]
     python -m tools.bench.robot --metrics [--scrape-every 15] [--seconds 30] [--reps 3]
+    python -m tools.bench.robot --health [--seconds 30] [--reps 3]
 
 The demo's simulators as `make demo` starts them (tools/bench/loops.py: Modbus TCP conveyor and HC10, the
 RS-485 line on a pty, both CANopen wheel drives behind one slcan pty, the JBD BMS on a pty), a copy of
@@ -16,6 +17,10 @@ checkouts, alternating which goes first. Target (issue 11): <= 0.3x the earlier 
 `--metrics` (issue 13) compares this checkout with itself instead: "off", the demo map as it is, against "on",
 the same map with `metrics: {listen: 127.0.0.1:PORT}` and `GET /metrics` every `--scrape-every` seconds (15,
 the first at the window's start; urllib from this process, off the daemon's CPU clock). Target: <= 1.05x.
+
+`--health` (issue 13) compares this checkout with itself: the health segment on (the default: one status walk
+and one pack a second) against `gateway.health.enabled: false`. Reported: the ratio (no target was set; the
+metrics' 5 % is the yardstick).
 """
 
 from __future__ import annotations
@@ -50,13 +55,13 @@ def switches(pid: int) -> int:
 
 
 async def measure(tmp: Path, ports: dict[str, int], checkout: Path, seconds: float,
-                  scrape_every: float | None = None) -> tuple[float, float, list[float]]:
+                  scrape_every: float | None = None, health: bool | None = True) -> tuple[float, float, list[float]]:
     """(% of a CPU, wake-ups per second, the daemon's CPU ms during each scrape) of the daemon of `checkout` on
     a demo copy; with `scrape_every`, its metrics endpoint on and scraped that often through the window."""
     port = _free_port() if scrape_every is not None else None
     extra = f"metrics: {{listen: 127.0.0.1:{port}}}\n" if port is not None else ""
     costs: list[float] = []
-    async with warm_demo(tmp, ports, checkout=checkout, extra_map=extra) as (proc, status):
+    async with warm_demo(tmp, ports, checkout=checkout, extra_map=extra, health=health) as (proc, status):
         cpu0, sw0, wall0 = cpu_ns(proc.pid), switches(proc.pid), time.monotonic()
         if port is None or scrape_every is None:
             await asyncio.sleep(seconds)  # the window: the daemon runs, we only read its counters
@@ -113,7 +118,8 @@ async def run_robot(base: str, seconds: float, reps: int) -> list[Figure]:
             async with demo_sims(tmp, "--speed", "60") as ports:
                 for rep in range(reps):
                     for name in ("base", "ours") if rep % 2 == 0 else ("ours", "base"):
-                        share, rate, _ = await measure(tmp, ports, checkouts[name], seconds)
+                        share, rate, _ = await measure(tmp, ports, checkouts[name], seconds,
+                                                       health=True if name == "ours" else None)
                         cpu[name].append(share)
                         wakes[name].append(rate)
                         print(f"  rep {rep + 1} {name}: {share:.2f} % of a CPU, {rate:.0f} wake-ups/s over "
@@ -163,6 +169,30 @@ async def run_metrics(seconds: float, reps: int, every: float) -> list[Figure]:
     ]
 
 
+async def run_health(seconds: float, reps: int) -> list[Figure]:
+    """`--health`: one set of simulators, reps x (this daemon with the health segment off, on), interleaved."""
+    cpu: dict[str, list[float]] = {"off": [], "on": []}
+    wakes: dict[str, list[float]] = {"off": [], "on": []}
+    with tempfile.TemporaryDirectory(prefix="gatewayd-bench-robot-") as tmpdir:
+        tmp = Path(tmpdir)
+        async with demo_sims(tmp, "--speed", "60") as ports:
+            for rep in range(reps):
+                for name in ("off", "on") if rep % 2 == 0 else ("on", "off"):
+                    share, rate, _ = await measure(tmp, ports, REPO, seconds, health=name == "on")
+                    cpu[name].append(share)
+                    wakes[name].append(rate)
+                    print(f"  rep {rep + 1} health {name}: {share:.2f} % of a CPU, {rate:.0f} wake-ups/s over "
+                          f"{seconds:g} s", file=sys.stderr, flush=True)
+    note = f"health segment on (1 s period) against off, this checkout; runs: on {[round(x, 2) for x in cpu['on']]}" \
+           f", off {[round(x, 2) for x in cpu['off']]}"
+    return [
+        Figure("robot", f"gatewayd CPU, demo map, health segment on ({seconds:g} s windows)", "% of a CPU",
+               Stat.of(cpu["on"]), Stat.of(cpu["off"]), "health off", ratios(cpu["on"], cpu["off"]), note=note),
+        Figure("robot", "gatewayd wake-ups (context switches), health segment on", "/s", Stat.of(wakes["on"]),
+               Stat.of(wakes["off"]), "health off", ratios(wakes["on"], wakes["off"])),
+    ]
+
+
 def _option(argv: list[str], name: str, default: str) -> str:
     return argv[argv.index(name) + 1] if name in argv else default
 
@@ -172,6 +202,8 @@ async def run(quick: bool) -> list[Figure]:
     `--metrics` metrics off against on)."""
     argv = sys.argv[1:]
     seconds, reps = (5.0, 1) if quick else (float(_option(argv, "--seconds", "30")), int(_option(argv, "--reps", "3")))
+    if "--health" in argv:
+        return await run_health(seconds, reps)
     if "--metrics" in argv:
         return await run_metrics(seconds, reps, float(_option(argv, "--scrape-every", str(SCRAPE_EVERY))))
     return await run_robot(_option(argv, "--base", BASE), seconds, reps)
