@@ -41,9 +41,12 @@ log = structlog.get_logger()
 
 MAX_SECONDS = 3600.0  # the longest capture
 MAX_CAPTURES = 4  # at once, one per bus at most (the control socket serves 16 clients)
-QUEUE_LIMIT = 8192  # frames held between two flushes; beyond, frames are dropped and counted
+QUEUE_LIMIT = 8192  # frames held between two flushes (16,000 a second: a saturated 1 Mbit/s CAN bus is ~8,000)
 QUEUE_BYTES = 1 << 20  # bytes held between two flushes (a serial read may hold up to 8 KiB)
-FLUSH = 0.1  # seconds between two lines of frames
+# Seconds between two lines of frames: each flush costs a wake-up, an encoding and a write. Measured on the demo
+# map with four buses captured (tools/bench/loops.py's warm_demo, 3 x 20 s): the daemon's CPU 1.22x that without
+# a capture at 0.1 s, 1.06x at 0.5 s.
+FLUSH = 0.5
 LINE_FRAMES = 1024  # frames per streamed line at most ...
 LINE_BYTES = 256 * 1024  # ... and about this many bytes of hex (gatewayctl reads lines of up to 4 MiB)
 
