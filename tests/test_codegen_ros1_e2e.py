@@ -496,7 +496,8 @@ async def test_device_and_bus_health_on_diagnostics_while_the_plc_dies_and_retur
     conveyor = statuses["gatewayd/conveyor"]
     assert conveyor["level"] == health.ERROR and statuses["gatewayd/bus/plc"]["level"] == health.ERROR
     reason = {kv["key"]: kv["value"] for kv in conveyor["values"]}["last_error"]
-    assert reason and conveyor["message"] == f"COMM_LOST: {reason}", conveyor
+    # The message is the state and the reason, cut like every text of the segment (a long reason loses its end).
+    assert reason and conveyor["message"] == f"COMM_LOST: {reason}"[: health.TEXT], conveyor
     assert statuses["gatewayd/bms"]["level"] == health.OK  # the other devices are not touched
 
     await plc.start()
