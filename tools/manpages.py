@@ -15,7 +15,6 @@ import importlib.util
 import os
 import sys
 import types
-from collections.abc import Callable
 from pathlib import Path
 
 # Debian's python3-argparse-manpage (PyPI: argparse-manpage), a build dependency: not in the venv, no stubs.
@@ -63,29 +62,10 @@ def placeholders(names: tuple[str, ...]) -> None:
 
 
 def daemon_parser() -> argparse.ArgumentParser:
-    """gatewayd's parser: `daemon.parser()` when the module has it, else the one `parse_args` builds."""
+    """gatewayd's parser."""
     from gatewayd.runtime import daemon
 
-    factory: Callable[[], argparse.ArgumentParser] | None = getattr(daemon, "parser", None)
-    if factory is not None:
-        return factory()
-
-    class Caught(Exception):
-        def __init__(self, parser: argparse.ArgumentParser) -> None:
-            self.parser = parser
-
-    def catch(self: argparse.ArgumentParser, *_: object, **__: object) -> argparse.Namespace:
-        raise Caught(self)
-
-    original = argparse.ArgumentParser.parse_args
-    argparse.ArgumentParser.parse_args = catch  # type: ignore[assignment,method-assign]
-    try:
-        daemon.parse_args([])
-    except Caught as caught:
-        return caught.parser
-    finally:
-        argparse.ArgumentParser.parse_args = original  # type: ignore[method-assign]
-    raise RuntimeError("gatewayd.runtime.daemon.parse_args built no parser")
+    return daemon.parser()
 
 
 def page(parser: argparse.ArgumentParser, section: int, version: str, date: str) -> str:

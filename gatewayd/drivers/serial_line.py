@@ -67,6 +67,11 @@ class SerialLine:
         return self._edge.up
 
     @property
+    def edge(self) -> SerialEdge:
+        """The port under the line (where `gatewayctl capture` taps it)."""
+        return self._edge
+
+    @property
     def char_time(self) -> float:
         """Seconds one character takes on the wire (start, data, parity and stop bits)."""
         return self._edge.char_time

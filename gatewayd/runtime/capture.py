@@ -64,8 +64,8 @@ class TapPoint(Protocol):
 
 def tap_point(link: BusLink) -> TapPoint | None:
     """The tap point under a bus link: a register bus's master (`RegisterBus.driver`), a CAN bus's `CanLink`
-    (`link`), a UART line's serial edge (`SerialLine._edge`); None for a driver without one (an entry point)."""
-    for name in ("driver", "link", "_edge"):
+    (`link`), a UART line's serial edge (`SerialLine.edge`); None for a driver without one (an entry point)."""
+    for name in ("driver", "link", "edge"):
         inner = getattr(link.driver, name, None)
         if isinstance(inner, TapPoint):
             return inner

@@ -70,7 +70,7 @@ class Daemon:
         self._snapshot: tuple[float, bytes] | None = None  # (monotonic time built, encoded status reply)
         self._limited = RateLimitedLog(log, 10.0)
         # The Gateway's links by bus name: read from its own dict (it has no public accessor yet).
-        self._captures = Captures(lambda: self.gateway._links, lambda: self.gateway.config)
+        self._captures = Captures(lambda: self.gateway.links, lambda: self.gateway.config)
         self.loop: dict[str, str] = {}  # {"loop": "uvloop"|"asyncio", "loop_version": ...}, set by run()
 
     def _zenoh(self, config: Config) -> ZenohPublisher | None:
@@ -301,8 +301,8 @@ def control_clients() -> int:
     return clients
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    """The command line of `gatewayd`."""
+def parser() -> argparse.ArgumentParser:
+    """The command line of `gatewayd` (also what its man page is made from: tools/manpages.py)."""
     parser = argparse.ArgumentParser(prog="gatewayd", description="Fieldbus gateway daemon (ROBIN segments).")
     parser.add_argument("--config", "-c", help=f"device map (default $GATEWAYD_CONFIG or {DEFAULT_CONFIG})")
     parser.add_argument("--control-socket", help="override gateway.control_socket")
@@ -310,7 +310,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--check", action="store_true", help="validate the map and exit")
     parser.add_argument("--loop", choices=LOOPS, default="auto",
                         help="event loop: uvloop when installed (auto, the default), or the one named")
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line of `gatewayd`, parsed."""
+    return parser().parse_args(argv)
 
 
 class LoopUnavailable(Exception):

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import structlog
@@ -212,6 +213,11 @@ class Gateway:
     @staticmethod
     def _same(a: Device, old: Config, b: Device, new: Config) -> bool:
         return a == b and old.bus(a.bus) == new.bus(b.bus) and old.gateway.shm == new.gateway.shm
+
+    @property
+    def links(self) -> Mapping[str, BusLink]:
+        """The bus links by bus name, read-only (for `gatewayctl capture`'s taps)."""
+        return MappingProxyType(self._links)
 
     # -- health -------------------------------------------------------------------------------------------
 
