@@ -590,7 +590,6 @@ class CanBus:
 
 
 Bus: TypeAlias = ModbusTcpBus | ModbusRtuBus | ModbusRtuOverTcpBus | ModbusUdpBus | SerialBus | CanopenBus | CanBus
-REGISTER_BUS_KINDS = frozenset({"modbus_tcp", "modbus_rtu", "modbus_rtu_over_tcp", "modbus_udp"})
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ from typing import Any
 import can
 import pytest
 
-from gatewayd import drivers
+from gatewayd import drivers, protocols
 from gatewayd.codecs import jbd
 from gatewayd.codecs.mbap import encode_adu
 from gatewayd.config import load
@@ -26,7 +26,7 @@ from gatewayd.ctl.capture import CHECKS, Frame, LineFramer, MbapFramer, capture
 from gatewayd.ctl.control_client import open_stream
 from gatewayd.ctl.main import main
 from gatewayd.drivers.mbap import MbapDriver
-from gatewayd.model import REGISTER_BUS_KINDS, Encoding, ModbusRtuBus, ModbusTcpBus, Parity, Register, Table
+from gatewayd.model import Encoding, ModbusRtuBus, ModbusTcpBus, Parity, Register, Table
 from gatewayd.protocols.dbc import load_codecs
 from gatewayd.runtime.capture import LINE_BYTES, QUEUE_BYTES, QUEUE_LIMIT, Captures, framing, tap_point
 from gatewayd.runtime.link import BusLink
@@ -341,7 +341,7 @@ def test_every_bus_of_the_demo_map_has_a_tap_point_and_a_framing() -> None:
     config = load(REPO / "etc" / "gatewayd.yaml")
     found = {}
     for bus in config.buses:
-        sample = RegisterBus(bus, drivers.create(bus)) if bus.kind in REGISTER_BUS_KINDS else \
+        sample = RegisterBus(bus, drivers.create(bus)) if protocols.registers(bus.kind) else \
             drivers.create_sample_bus(bus)
         point = tap_point(BusLink(bus, sample))
         assert point is not None and point.tap is None, bus.name
