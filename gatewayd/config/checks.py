@@ -4,15 +4,17 @@ can carry their devices' polls."""
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from gatewayd.config.busload import NOTE_ABOVE, WARN_ABOVE, BusLoad, estimate
+from gatewayd.config.names import check_name
 from gatewayd.config.reading import Report, join
 from gatewayd.config.structs import StructTable
 from gatewayd.config.wire import span
-from gatewayd.config.yamlmarks import Node, ScalarNode
+from gatewayd.config.yamlmarks import MapNode, Node, ScalarNode
 from gatewayd.model import Bus, Device, Field, ModbusRtuBus, Table
+from gatewayd.model import Segment as ModelSegment
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +62,27 @@ class Sites:
         units = span(target_field.type, target)
         end = target.address + units - 1
         self.writes.append(Write(bus, unit_id, target.table, target.address, end, at, path, group))
+
+
+def parse_segments(report: Report, node: MapNode, path: str, sites: Sites,
+                   parse: Callable[[str, Node, str], ModelSegment | None]) -> tuple[tuple[ModelSegment, ...], bool]:
+    """A device's `segments:` mapping at `path`: each name checked and entered for the map-wide duplicate check,
+    each value parsed by `parse(name, node, path)`; (the good segments, whether every one was good). An empty
+    mapping is an error."""
+    if not node.entries:
+        report.error(node, path, "a device needs at least one segment")
+    parsed: list[ModelSegment] = []
+    ok = True
+    for entry in node.entries:
+        sub = join(path, entry.name)
+        named = check_name(report, entry.key, sub, "segment")
+        if named:
+            sites.segments.append((entry.key, sub))
+        segment = parse(entry.name, entry.value, sub)
+        ok = ok and named and segment is not None
+        if segment is not None:
+            parsed.append(segment)
+    return tuple(parsed), ok
 
 
 def check_all(report: Report, sites: Sites, types: StructTable) -> None:

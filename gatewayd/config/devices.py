@@ -6,7 +6,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 
 from gatewayd.config.buses import SERIAL_KINDS
-from gatewayd.config.checks import Sites
+from gatewayd.config.checks import Sites, parse_segments
 from gatewayd.config.fields import parse_field
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
@@ -180,26 +180,18 @@ def _segments(
     node = get_map(report, mapping, "segments", path, required=True)
     if node is None:
         return None
-    spath = join(path, "segments")
-    if not node.entries:
-        report.error(node, spath, "a device needs at least one segment")
-    segments: list[Segment] = []
-    ok = True
-    for entry in node.entries:
-        sub = join(spath, entry.name)
-        named = check_name(report, entry.key, sub, "segment")
-        if named:
-            sites.segments.append((entry.key, sub))
+    bus, unit_id = unit
+
+    def one(name: str, value: Node, sub: str) -> Segment | None:
         writes: Writes = []
-        segment = parse_segment(report, entry.name, entry.value, sub, structs, writes)
-        bus, unit_id = unit
+        segment = parse_segment(report, name, value, sub, structs, writes)
         for field_path, at, written in writes:
             if bus is not None:
                 sites.add_write(bus, unit_id, written, at, join(field_path, "to"))
-        ok = ok and named and segment is not None
-        if segment is not None:
-            segments.append(segment)
-    return tuple(segments) if ok and segments else None
+        return segment
+
+    segments, ok = parse_segments(report, node, join(path, "segments"), sites, one)
+    return segments if ok and segments else None
 
 
 def parse_segment(

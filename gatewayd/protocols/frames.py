@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from gatewayd.codecs.checksums import CHECKSUMS
 from gatewayd.codecs.frames import ENCODINGS, BinaryField, BinaryFormat, TextFormat
+from gatewayd.config.checks import parse_segments
 from gatewayd.config.durations import duration
 from gatewayd.config.names import check_name
 from gatewayd.config.reading import (
@@ -122,20 +123,8 @@ def parse_frames(report: Report, node: MapNode, path: str, context: Context) -> 
     segments = get_map(report, node, "segments", path, required=True)
     if segments is None:
         return None
-    spath = join(path, "segments")
-    if not segments.entries:
-        report.error(segments, spath, "a device needs at least one segment")
-    parsed: list[Segment] = []
-    ok = True
-    for entry in segments.entries:
-        sub = join(spath, entry.name)
-        named = check_name(report, entry.key, sub, "segment")
-        if named:
-            context.sites.segments.append((entry.key, sub))
-        segment = _frames_segment(report, entry.name, entry.value, sub, (context, binary))
-        ok = ok and named and segment is not None
-        if segment is not None:
-            parsed.append(segment)
+    parsed, ok = parse_segments(report, segments, join(path, "segments"), context.sites,
+                                lambda name, value, sub: _frames_segment(report, name, value, sub, (context, binary)))
     if record is None or not ok or not parsed:
         return None
     if isinstance(record, BinaryRecord) and binary is not None:
