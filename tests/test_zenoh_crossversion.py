@@ -87,8 +87,9 @@ async def test_an_older_zenoh_router_and_ros_side_hear_gatewayd(
     print(f"old side: eclipse-zenoh {out['version']}", file=sys.stderr)
     tokens = [t for t, kind in out["tokens"] if kind.endswith("PUT")]
     kinds = sorted(parse_token(t).kind for t in tokens)
-    assert kinds == ["MP", "MS", "NN"]
-    mp = next(t for t in tokens if "/MP/" in t)
+    assert kinds == ["MP", "MP", "MS", "NN"]  # the segment's publisher and /diagnostics' (the health segment)
+    assert sum("/MP/" in t and "diagnostics" in t for t in tokens) == 1
+    mp = next(t for t in tokens if "/MP/" in t and "motor_state" in t)
     atts = [attachment.decode(bytes.fromhex(a)) for _, a in out["samples"]]
     assert len(atts) >= 5 and [a.seq for a in atts] == list(range(atts[0].seq, atts[0].seq + len(atts)))
     assert {a.gid for a in atts} == {liveliness.gid(mp)}

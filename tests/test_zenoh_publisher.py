@@ -314,8 +314,10 @@ async def test_device_and_bus_health_on_diagnostics_without_a_bridge_node(net: N
     d.buses[0].unplugged = True
     await until(lambda: statuses()["gatewayd/motor"].level == health.ERROR)
     motor = statuses()["gatewayd/motor"]
-    assert motor.message == "COMM_LOST: loopback: bus gone", motor.message
-    assert {kv.key: kv.value for kv in motor.values}["last_error"] == "loopback: bus gone"
+    # The reason is the loss ("bus gone"), or, once a reconnect was tried before this picture, why it failed.
+    reason = {kv.key: kv.value for kv in motor.values}["last_error"]
+    assert reason in ("loopback: bus gone", "loopback: port not there"), reason
+    assert motor.message == f"COMM_LOST: {reason}", motor.message
     await d.gateway.stop()  # the health segment says COMM_LOST: every entry STALE, "gatewayd stopped"
     await until(lambda: statuses()["gatewayd/bus/loop"].level == health.STALE)
     assert {s.message for s in statuses().values()} == {"gatewayd stopped"}
