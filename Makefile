@@ -44,16 +44,23 @@ $(ZENOH_OLD_VENV)/.installed:
 
 # The whole suite runs once with every daemon on the default loop (--loop auto: uvloop, a dependency on Linux);
 # the files whose tests start the daemon through tests/rig.py run a second time on asyncio's loop
-# (GATEWAYD_TEST_LOOP, passed as --loop): pty readers, signals, to_thread, the CAN and zenoh threads.
+# (GATEWAYD_TEST_LOOP, passed as --loop): pty readers, signals, to_thread, the CAN and zenoh threads, the capture
+# stream. The second pass runs alongside the first (both mostly wait on devices, timers and subprocesses: about
+# half a core each on the 2-core CI machine) and its output is printed after the first's; every test of both
+# uses its own segment names, ports, ptys and temp dirs, so the two never share a resource.
 DAEMON_TESTS := tests/test_daemon.py tests/test_rtu_daemon.py tests/test_bms_daemon.py tests/test_canopen_daemon.py \
 	tests/test_dbc_daemon.py tests/test_zenoh_daemon.py tests/test_profiles_e2e.py tests/test_results.py \
-	tests/test_hostile_shm.py tests/test_reload.py tests/test_metrics.py tests/test_device_task.py
-ASYNCIO_PASS = GATEWAYD_TEST_LOOP=asyncio $(BIN)/pytest -q $(DAEMON_TESTS)
+	tests/test_hostile_shm.py tests/test_reload.py tests/test_metrics.py tests/test_device_task.py \
+	tests/test_capture.py
+ASYNCIO_PASS = GATEWAYD_TEST_LOOP=asyncio $(BIN)/pytest -q -p no:cacheprovider $(DAEMON_TESTS)
 
 unit: venv deps $(ZENOH_OLD_VENV)/.installed
+	@log=$$(mktemp); $(ASYNCIO_PASS) > $$log 2>&1 & second=$$!; \
 	GATEWAYD_OLD_ZENOH_PYTHON=$$(test -f $(ZENOH_OLD_VENV)/.installed && echo $(CURDIR)/$(ZENOH_OLD_VENV)/bin/python) \
-	  $(BIN)/pytest -q
-	$(ASYNCIO_PASS)
+	  $(BIN)/pytest -q; first=$$?; \
+	wait $$second; again=$$?; \
+	echo "== the daemon-level tests again, on asyncio's loop (run alongside): $(ASYNCIO_PASS)"; cat $$log; rm -f $$log; \
+	test $$first -eq 0 && test $$again -eq 0
 
 # The daemon-level tests on asyncio's loop alone (what `make unit` runs after the whole suite).
 unit-asyncio: venv deps
