@@ -503,7 +503,9 @@ async def test_device_and_bus_health_on_diagnostics_while_the_plc_dies_and_retur
     await plc.start()
     statuses = await _health_of(ros, {"gatewayd/conveyor": "GOOD", "gatewayd/bus/plc": "up"})
     values = {kv["key"]: kv["value"] for kv in statuses["gatewayd/conveyor"]["values"]}
-    assert statuses["gatewayd/conveyor"]["level"] == health.OK and int(values["errors"]) > 0
+    # The outage shows in the counters as a reconnect (a refused connection counts against the bus, not as a
+    # device error, so `errors` may stay 0 when the PLC was gone before the next poll).
+    assert statuses["gatewayd/conveyor"]["level"] == health.OK and int(values["reconnects"]) >= 1
     assert int({kv["key"]: kv["value"] for kv in statuses["gatewayd/bus/plc"]["values"]}["reconnects"]) >= 1
     assert node.proc.poll() is None, node.log()
 
