@@ -248,3 +248,58 @@ async def test_the_writer_survives_a_hostile_shm_and_marks_a_stop(tmp_path: Path
     meta = Peer(name, layout).read().meta
     assert meta.quality is Quality.COMM_LOST and os.path.exists(f"/dev/shm/{name}")
     client.unlink(name)
+
+
+RELAY_MAP = """
+buses:
+  plc: {{kind: modbus_tcp, host: 127.0.0.1, port: {plc}, timeout: 300ms, backoff: {{min: 50ms, max: 200ms}}}}
+devices:
+  conveyor:
+    bus: plc
+    unit_id: 1
+    poll: 50ms
+    segments:
+      relay_{sfx}:
+        direction: to_ros
+        fields:
+          speed: {{type: INT, from: {{holding: 0}}}}
+"""
+
+
+async def test_the_ros2_nodes_relay_reads_the_daemons_health_segment(tmp_path: Path) -> None:
+    """gatewayd.ros.healthrelay (what the generated ROS 2 node runs), on a real daemon's health segment: every
+    entry STALE before gatewayd writes one, OK with the running map's hardware_id while it runs, ERROR with the
+    reason while the PLC is gone, and STALE "gatewayd stopped" after it stops; the first picture and each level
+    change report `changed`, an unchanged one does not."""
+    from gatewayd.ros.healthrelay import HealthRelay
+    from tests.rig import Rig
+    from tools.sim.server import SimServer
+
+    async with SimServer() as plc:
+        rig = Rig(tmp_path, RELAY_MAP, plc=plc.port)
+        relay = HealthRelay(_plan(rig.config))
+        try:
+            before = _by_name(relay.statuses())
+            assert {s["level"] for s in before.values()} == {health.STALE}
+            async with rig:
+                def current() -> dict[str, dict[str, Any]]:
+                    return _by_name(relay.statuses())
+
+                await until(lambda: current()["gatewayd/conveyor"]["message"] == "GOOD", 10, "conveyor OK")
+                now = current()
+                assert now["gatewayd/conveyor"]["level"] == health.OK
+                assert now["gatewayd/conveyor"]["hardware_id"] == f"unit 1 on plc (127.0.0.1:{plc.port})"
+                assert now["gatewayd/bus/plc"]["message"] == "up"
+                assert relay.changed(list(now.values())) and not relay.changed(list(now.values()))
+                await plc.stop()
+                await until(lambda: current()["gatewayd/conveyor"]["level"] == health.ERROR, 10, "conveyor ERROR")
+                lost = current()["gatewayd/conveyor"]
+                assert lost["message"].startswith("COMM_LOST: ") and relay.changed(list(current().values()))
+                await plc.start()
+                await until(lambda: current()["gatewayd/conveyor"]["level"] == health.OK, 10, "conveyor OK again")
+                assert await rig.stop() == 0  # its segments stay (the rig removes them on leaving)
+                after = current()
+                assert {s["level"] for s in after.values()} == {health.STALE}
+                assert {s["message"] for s in after.values()} == {"gatewayd stopped"}
+        finally:
+            relay.close()
