@@ -13,11 +13,13 @@ from gatewayd import health
 from gatewayd.codegen.header import render_header
 from gatewayd.config import load, loads
 from gatewayd.model import Config, GatewaySettings, HealthSettings, Quality, ShmSettings, String, StructType
+from gatewayd.ros.healthrelay import HealthRelay
 from gatewayd.runtime.health import HealthWriter
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
 from gatewayd.shm.peer import Peer
-from tests.rig import REPO, until
+from tests.rig import REPO, Rig, until
+from tools.sim.server import SimServer
 
 DEMO = load(REPO / "etc" / "gatewayd.yaml")
 
@@ -271,10 +273,6 @@ async def test_the_ros2_nodes_relay_reads_the_daemons_health_segment(tmp_path: P
     entry STALE before gatewayd writes one, OK with the running map's hardware_id while it runs, ERROR with the
     reason while the PLC is gone, and STALE "gatewayd stopped" after it stops; the first picture and each level
     change report `changed`, an unchanged one does not."""
-    from gatewayd.ros.healthrelay import HealthRelay
-    from tests.rig import Rig
-    from tools.sim.server import SimServer
-
     async with SimServer() as plc:
         rig = Rig(tmp_path, RELAY_MAP, plc=plc.port)
         relay = HealthRelay(_plan(rig.config))
