@@ -2,8 +2,27 @@
 
 from __future__ import annotations
 
-from gatewayd.model import Direction, Encoding, Field, Prim, Register, Result, Scalar, Segment, Table
+import os
+
+import structlog
+
+from gatewayd.model import (
+    Device,
+    Direction,
+    Encoding,
+    Field,
+    Prim,
+    Register,
+    Result,
+    Scalar,
+    Segment,
+    ShmSettings,
+    Table,
+)
 from gatewayd.runtime.commands import CommandTracker, Deadman
+from gatewayd.runtime.keeper import SegmentKeeper
+from gatewayd.runtime.slots import Slot
+from gatewayd.shm import client
 
 
 def _segment(deadman: float | None = 0.5) -> Segment:
@@ -189,3 +208,38 @@ def test_holding_safe_until_a_command_is_delivered() -> None:
     again = t.observe({"pulse": False, "speed": 1.0}, seq=3, now=1.2)
     t.settle(again.writes, {"speed": Result.APPLIED})
     assert not t.holding_safe
+
+
+def test_a_writer_first_into_a_segment_this_process_created_is_commanding() -> None:
+    """A fresh segment's baseline is its seed (the safe values at writer sequence 0), not what the first look
+    finds: a ROS node already running when gatewayd starts may write before that look, and that is a command."""
+    t = CommandTracker(_segment())
+    t.fresh({"pulse": False, "speed": 0.0, "note": 0}, seq=0, now=0.0)
+    d = t.observe({"pulse": False, "speed": 1.5, "note": 0}, seq=1, now=0.1)
+    assert d.writes == {"speed": 1.5} and d.seq_advanced and d.seq == 1
+
+
+async def test_the_seed_of_a_fresh_segment_leaves_a_writer_first_alone_and_its_command_goes_out() -> None:
+    """Real shm objects: the keeper creates a command segment; a writer (gatewayctl write's client) writes and
+    advances before the keeper seeds it: the seed does not overwrite the command, and the first look sends it.
+    Without a writer first, the seed is written and the first look sends nothing."""
+    for writer_first in (True, False):
+        segment = Segment(f"cmd_fresh_{os.getpid()}_{int(writer_first)}", Direction.TO_DEVICE, _segment().fields)
+        slot = Slot.of(segment)
+        keeper = SegmentKeeper(Device("d", "b", 1, 0.1, (segment,)), [slot], ShmSettings(), None,
+                               structlog.get_logger())
+        try:
+            keeper.open_all()
+            assert slot.shm is not None and slot.shm.created and slot.tracker is not None
+            if writer_first:
+                assert client.write(segment.name, slot.layout, {"speed": 1.5}) == 1
+            await keeper.maintain()  # seeds a fresh segment, unless a writer was first
+            snap = await slot.shm.read()
+            values = slot.layout.unpack(snap.data)
+            assert values["speed"] == (1.5 if writer_first else 0.0)
+            decision = slot.tracker.observe(values, snap.writer_seq, 0.1)
+            assert decision.writes == ({"speed": 1.5} if writer_first else {})
+        finally:
+            if slot.shm is not None:
+                slot.shm.close()
+            client.unlink(segment.name)

@@ -202,6 +202,13 @@ class CommandTracker:
         level value is sent again at the writer's next advance."""
         self._delivered.clear()
 
+    def fresh(self, values: Mapping[str, Value], seq: int, now: float) -> None:
+        """This process just created the segment, holding `values` (the safe values it is seeded with) at writer
+        sequence `seq`: that is the baseline, so whatever a writer puts in before the first look is a command
+        (a ROS node already running when gatewayd starts), not a leftover to ignore."""
+        self._started, self._recreated = True, False
+        self._seq, self._seen, self._last_advance = seq, self._content(values), now
+
     def rebaseline(self) -> None:
         """A peer re-created the segment: zeroed content is a new baseline; anything else is compared as usual
         (a restarted robin_bridge copies its latched message in before we look, and that is a command)."""

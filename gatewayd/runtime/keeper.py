@@ -19,7 +19,7 @@ from typing import Any
 import structlog
 
 from gatewayd.errors import SegmentError
-from gatewayd.model import Device, Direction, Quality, ShmSettings
+from gatewayd.model import Device, Direction, Quality, ShmSettings, Value
 from gatewayd.runtime.scheduler import Entry, Scheduler
 from gatewayd.runtime.slots import DeviceStats, Slot
 from gatewayd.shm.segment import Segment as ShmSegment
@@ -76,8 +76,19 @@ class SegmentKeeper:
             return
         if slot.error is not None:
             self._log.info("segment recovered", segment=slot.segment.name)
+        if slot.tracker is not None and handle.created:
+            # A command segment this process created starts from its seed (maintain writes it unless a writer
+            # was first): a writer's advance before the first look is then a command, not a baseline.
+            seed = slot.layout.unpack(slot.layout.pack(self.seed_of(slot)))
+            slot.tracker.fresh(seed, handle.writer_seq, time.monotonic())
         # A new handle's sidecar says NOT_YET: the next publish or touch writes the real quality.
         slot.shm, slot.error, slot.quality = handle, None, Quality.NOT_YET
+
+    @staticmethod
+    def seed_of(slot: Slot) -> dict[str, Value]:
+        """What a fresh command segment starts out holding: the device's constants and safe values."""
+        assert slot.tracker is not None
+        return {**slot.tracker.constants(), **slot.tracker.safe_values()}
 
     def lose(self, slot: Slot, exc: SegmentError) -> None:
         """A segment stopped working mid-run: close it, report it, retry it later; the device carries on."""
@@ -125,8 +136,7 @@ class SegmentKeeper:
                     slot.tracker.rebaseline()
                 if slot.tracker is not None and slot.shm.created:
                     # A fresh command segment starts out holding the safe values the device gets first.
-                    seed = {**slot.tracker.constants(), **slot.tracker.safe_values()}
-                    await slot.shm.seed(slot.layout.pack(seed))
+                    await slot.shm.seed(slot.layout.pack(self.seed_of(slot)))
             except SegmentError as exc:
                 self.lose(slot, exc)
 

@@ -261,23 +261,35 @@ class Segment:
             return Snapshot(self._data, seq, wall, pid)
         return snapshot
 
+    @property
+    def writer_seq(self) -> int:
+        """to_device: the writer sequence as last read (at open: the adopted sidecar's, or 0 for a new one)."""
+        return self._writer[1]
+
     async def seed(self, data: bytes) -> bool:
         """to_device: fill a data object this open() created with `data` (the map's safe values), so the
         segment starts out saying what the device was told; True if it did. An existing object is left alone:
-        its content belongs to the ROS writer."""
+        its content belongs to the ROS writer; so is a new one a writer already wrote to (its writer sequence
+        moved since open), whose command must not be overwritten."""
         if not self.created:
             return False
 
         if len(data) != self._layout.size:
             raise ValueError(f"segment {self.name}: {len(data)} bytes, the struct has {self._layout.size}")
+        opened_seq = self.writer_seq
 
-        def write() -> None:
-            os.pwrite(self._handles().data_fd, data, 0)
+        def write() -> bool:
+            h = self._handles()
+            writer = os.pread(h.meta_fd, sidecar.WRITER.size, sidecar.WRITER_OFFSET)
+            if len(writer) == sidecar.WRITER.size and sidecar.WRITER.unpack(writer)[1] != opened_seq:
+                return False  # a writer was first
+            os.pwrite(h.data_fd, data, 0)
             self._data = data
+            return True
 
-        await self._locked(write)
+        seeded = await self._locked(write)
         self.created = False
-        return True
+        return seeded
 
     async def report(self, applied_seq: int, result: Result, quality: Quality) -> None:
         """to_device: record what became of the command with writer sequence `applied_seq`."""
