@@ -147,7 +147,8 @@ async def test_robin_writer_commands_reach_device_clamped_and_refused(tmp_path, 
         await until(lambda: _good(rig, "conveyor", "state"), what="daemon polling")
         cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 1.5, "mode": 2}, keep=True)
         await until(lambda: at(plc, SETPOINT, 1.5), what="setpoint 1.5 at the PLC")
-        assert await plc.get(MODE) == 2
+        # The mode is a write of its own (holding 50 is not next to the setpoint's 40-41): it may follow.
+        await until(lambda: at(plc, MODE, 2), 2.0, "mode 2 at the PLC")
         cpeer.write_once(peer, rig.name("cmd"), {"speed_setpoint": 9.0, "mode": 2}, keep=True)
         await until(lambda: at(plc, SETPOINT, 2.5), what="setpoint clamped to 2.5")
         await until(lambda: rig.segment("conveyor", "cmd")["result"] == "CLAMPED", what="CLAMPED reported")
