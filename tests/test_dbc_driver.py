@@ -20,6 +20,7 @@ import can
 import cantools
 import pytest
 
+from gatewayd import health
 from gatewayd.config import load
 from gatewayd.drivers import create_sample_bus
 from gatewayd.drivers.can_dbc import DbcBus, DbcDevice
@@ -27,6 +28,7 @@ from gatewayd.model import CanBus, Config, Quality, Result, Value
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
+from tests.rig import own_health
 
 DBC = Path(__file__).parent / "data" / "charger.dbc"
 DB = cantools.database.load_file(str(DBC), database_format="dbc")
@@ -58,15 +60,15 @@ def make_config(tmp_path: Path) -> Iterator[Callable[..., Config]]:
     def make(stale: str = "1s", deadman: str | None = None) -> Config:
         sfx = f"{os.getpid()}_{next(_counter)}"
         path = tmp_path / f"map{sfx}.yaml"
-        path.write_text(MAP.format(channel=f"t_dbc_{sfx}", sfx=sfx, stale=stale,
-                                   deadman=f", deadman: {deadman}" if deadman else ""))
+        path.write_text(own_health(MAP.format(channel=f"t_dbc_{sfx}", sfx=sfx, stale=stale,
+                                              deadman=f", deadman: {deadman}" if deadman else ""), sfx))
         made.append(load(path))
         return made[-1]
 
     yield make
     for config in made:
-        for _, segment in config.segments():
-            client.unlink(segment.name)
+        for name in (*(segment.name for _, segment in config.segments()), *health.segment_names(config)):
+            client.unlink(name)
 
 
 class Peer:

@@ -23,6 +23,7 @@ from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
 from gatewayd.shm.segment import Segment
+from tests.rig import own_health
 from tools.sim.server import SimServer
 
 pytestmark = pytest.mark.timeout(30)
@@ -64,7 +65,7 @@ async def test_a_connection_dropped_between_polls_is_remade_in_place_without_a_l
     tag = f"t_dtk{os.getpid()}"
     async with RecordingServer() as plc:
         await plc.set(SPEED, 3.5)
-        config = loads(MAP.format(port=plc.port, tag=tag), "device-task.yaml")
+        config = loads(own_health(MAP.format(port=plc.port, tag=tag), tag), "device-task.yaml")
         qualities: list[Quality] = []
         published = asyncio.Event()
 
@@ -104,8 +105,8 @@ async def test_a_connection_dropped_between_polls_is_remade_in_place_without_a_l
             assert await plc.get(SETPOINT) == 1.5
         finally:
             await gateway.stop()
-            for _, segment in config.segments():
-                client.unlink(segment.name)
+            for name in (*(segment.name for _, segment in config.segments()), f"gatewayd_health_{tag}"):
+                client.unlink(name)
 
 
 MODULE_MAP = """\
@@ -145,7 +146,7 @@ class CountingServer(RecordingServer):
 async def test_a_command_only_module_is_judged_by_its_writes() -> None:
     tag = f"t_dtm{os.getpid()}"
     async with CountingServer() as module:
-        config = loads(MODULE_MAP.format(port=module.port, tag=tag), "module.yaml")
+        config = loads(own_health(MODULE_MAP.format(port=module.port, tag=tag), tag), "module.yaml")
         a, b = config.devices[0].segments
         gateway = Gateway(config)
         await gateway.start()
@@ -179,5 +180,5 @@ async def test_a_command_only_module_is_judged_by_its_writes() -> None:
                     await asyncio.sleep(0.01)
         finally:
             await gateway.stop()
-            for _, segment in config.segments():
-                client.unlink(segment.name)
+            for name in (*(segment.name for _, segment in config.segments()), f"gatewayd_health_{tag}"):
+                client.unlink(name)

@@ -28,6 +28,7 @@ from gatewayd.model import (
     Direction,
     Field,
     GatewaySettings,
+    HealthSettings,
     OnRange,
     Point,
     Prim,
@@ -139,7 +140,8 @@ def _config(tag: str, *, deadman: float | None = None, on_range: OnRange = OnRan
     ), deadman=deadman)
     device = Device("motor", "loop", 1, 0.05, (state, cmd), protocol=DeviceProtocol("loopback"), timeout=0.2)
     bus = SerialBus("loop", "/dev/null", backoff_min=backoff[0], backoff_max=backoff[1])
-    return Config(Path("test.yaml"), GatewaySettings(), (bus,), (device,))
+    # A health segment of the test's own: the default name would be every in-process Gateway's of the suite.
+    return Config(Path("test.yaml"), GatewaySettings(health=HealthSettings(f"{tag}_health")), (bus,), (device,))
 
 
 @pytest.fixture
@@ -163,6 +165,7 @@ async def rig() -> AsyncIterator[Callable[..., Awaitable[tuple[Gateway, Loopback
         await gateway.stop()
         for _, segment in config.segments():
             client.unlink(segment.name)
+        client.unlink(f"{config.devices[0].segments[0].name.removesuffix('_state')}_health")
 
 
 async def _first(buses: list[LoopbackBus]) -> LoopbackBus:

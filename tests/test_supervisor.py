@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from structlog.testing import capture_logs
 
-from gatewayd import drivers
+from gatewayd import drivers, health
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.config import loads
 from gatewayd.model import Bus, Encoding, Register, Table
@@ -21,7 +21,7 @@ from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.shm.layout import layout_of
 from gatewayd.types import RegisterDriver, TrafficStats
-from tests.rig import suffix, until
+from tests.rig import own_health, suffix, until
 from tools.sim.server import SimServer
 
 MAP = """
@@ -80,7 +80,7 @@ async def test_crashed_task_writes_safe_values_before_its_backoff(plc: SimServer
     """A standing 1.5 (no deadman: nothing else would stop it) goes to the safe 0 as soon as the task crashes,
     not after the supervisor's backoff and restart; the crash is logged and the device polls again after."""
     tag = f"t_sup{suffix()}"
-    config = loads(MAP.format(port=plc.port, tag=tag), str(tmp_path / "sup.yaml"))
+    config = loads(own_health(MAP.format(port=plc.port, tag=tag), tag), str(tmp_path / "sup.yaml"))
     made: list[Buggy] = []
 
     def factory(bus: Bus) -> RegisterDriver:
@@ -103,8 +103,8 @@ async def test_crashed_task_writes_safe_values_before_its_backoff(plc: SimServer
             await until(lambda: client.read_meta(f"{tag}_state").seq > seq, 5.0)  # restarted after its backoff
     finally:
         await gateway.stop()
-        for _, segment in config.segments():
-            client.unlink(segment.name)
+        for name in (*(segment.name for _, segment in config.segments()), *health.segment_names(config)):
+            client.unlink(name)
 
 
 async def _at(plc: SimServer, value: float) -> bool:

@@ -14,12 +14,14 @@ from collections.abc import AsyncIterator
 
 import pytest
 
+from gatewayd import health
 from gatewayd.config import loads
 from gatewayd.model import Encoding, Register, Table
 from gatewayd.runtime.gateway import Gateway
 from gatewayd.shm import client
 from gatewayd.zenoh import attachment, liveliness
 from gatewayd.zenoh.publisher import ZenohPublisher
+from tests.rig import own_health
 from tests.test_zenoh_publisher import F64, Net, until
 from tests.test_zenoh_publisher import net as net_fixture  # noqa: F401 -- the `net` fixture, shared
 from tools.sim.server import SimServer
@@ -67,7 +69,7 @@ async def test_ros_command_reaches_the_modbus_register_and_state_comes_back(
 
     ros_store = get_typestore(Stores.ROS2_JAZZY)
     tag = f"t_zmb{os.getpid()}"
-    config = loads(MAP.format(port=plc.port, zport=net_fixture.port, tag=tag), "zenoh-modbus.yaml")
+    config = loads(own_health(MAP.format(port=plc.port, zport=net_fixture.port, tag=tag), tag), "zenoh-modbus.yaml")
     publisher = ZenohPublisher(config, retry_min=0.05, retry_max=0.2)
     await publisher.start()
     gateway = Gateway(config, observer=publisher.observe)
@@ -95,5 +97,5 @@ async def test_ros_command_reaches_the_modbus_register_and_state_comes_back(
     finally:
         await gateway.stop()
         await publisher.stop()
-        for _, segment in config.segments():
-            client.unlink(segment.name)
+        for name in (*(segment.name for _, segment in config.segments()), *health.segment_names(config)):
+            client.unlink(name)
