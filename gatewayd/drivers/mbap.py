@@ -45,7 +45,7 @@ from gatewayd.codecs.modbus_pdu import (
 )
 from gatewayd.drivers.pdu_runner import check_refusal, describe, misfit
 from gatewayd.drivers.stats import BusStats
-from gatewayd.drivers.transport import ByteTap, DatagramEdge, StreamEdge, open_datagram, open_stream
+from gatewayd.drivers.transport import DatagramEdge, StreamEdge, TapRelay, open_datagram, open_stream
 from gatewayd.errors import DeviceTimeout, FrameError, TransportError
 from gatewayd.model import ModbusTcpBus, ModbusUdpBus, Table
 
@@ -131,7 +131,7 @@ class _Wire:
     words: struct.Struct | None
 
 
-class MbapDriver:
+class MbapDriver(TapRelay):
     """The master of one Modbus TCP server (`ModbusTcpBus`) or Modbus UDP server (`ModbusUdpBus`)."""
 
     def __init__(self, bus: ModbusTcpBus | ModbusUdpBus) -> None:
@@ -151,18 +151,9 @@ class MbapDriver:
         self._deadline = 0.0
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf  # when it fires (time.monotonic)
-        self._tap: ByteTap | None = None
 
-    @property
-    def tap(self) -> ByteTap | None:
-        """A capture's hook on the connection's bytes (None: no capture runs); kept across reconnects."""
-        return self._tap
-
-    @tap.setter
-    def tap(self, tap: ByteTap | None) -> None:
-        self._tap = tap
-        if self._edge is not None:
-            self._edge.tap = tap
+    def _tapped(self) -> StreamEdge | DatagramEdge | None:
+        return self._edge
 
     @property
     def bus(self) -> ModbusTcpBus | ModbusUdpBus:
@@ -182,8 +173,7 @@ class MbapDriver:
             opener = open_datagram if self._udp else open_stream
             self._splitter.clear()
             self._edge = edge = await opener(bus.host, bus.port, bus.timeout, self, self._where)
-            if self._tap is not None:
-                edge.tap = self._tap
+            self.relay(edge)
 
     async def close(self) -> None:
         """Close the connection; a request in flight fails at once with TransportError."""

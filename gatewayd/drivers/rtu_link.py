@@ -33,7 +33,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 from gatewayd.codecs.modbus import ReadRequest, RegisterImage, WriteRequest
 from gatewayd.drivers.rtu_master import LineTiming, RtuMaster
 from gatewayd.drivers.stats import BusStats
-from gatewayd.drivers.transport import ByteTap
+from gatewayd.drivers.transport import ByteTap, TapRelay
 
 __all__ = ["Edge", "OpenEdge", "RtuLink"]
 
@@ -64,7 +64,7 @@ OpenEdge = Callable[["RtuLink[Any]"], Awaitable[Edge]]
 """Opens a new edge whose bytes and loss go to this link (`received`/`received_at`, `lost`)."""
 
 
-class RtuLink(Generic[BusT]):
+class RtuLink(TapRelay, Generic[BusT]):
     """The master of one RTU line behind one edge, shared by every unit id on it (a `RegisterDriver`)."""
 
     def __init__(self, bus: BusT, where: str, timing: LineTiming, open_edge: OpenEdge) -> None:
@@ -75,18 +75,9 @@ class RtuLink(Generic[BusT]):
         self._open_edge = open_edge
         self._edge: Edge | None = None
         self._now: Callable[[], float] = time.monotonic  # the loop's clock once connected (it is that clock)
-        self._tap: ByteTap | None = None
 
-    @property
-    def tap(self) -> ByteTap | None:
-        """A capture's hook on the line's bytes (None: no capture runs); kept across reopens of the edge."""
-        return self._tap
-
-    @tap.setter
-    def tap(self, tap: ByteTap | None) -> None:
-        self._tap = tap
-        if self._edge is not None:
-            self._edge.tap = tap
+    def _tapped(self) -> Edge | None:
+        return self._edge
 
     @property
     def bus(self) -> BusT:
@@ -104,8 +95,7 @@ class RtuLink(Generic[BusT]):
                 return
             self._now = asyncio.get_running_loop().time
             edge = await self._open_edge(self)
-            if self._tap is not None:
-                edge.tap = self._tap
+            self.relay(edge)
             self._edge = edge
             self._master.attach(edge)
 

@@ -44,6 +44,44 @@ __all__ = ["HIGH_WATER", "ByteTap", "DatagramEdge", "DatagramReceiver", "Receive
 HIGH_WATER = 64 * 1024  # bytes queued in user space before `paused` (a Modbus request is at most 260)
 
 ByteTap = Callable[[bool, bytes], None]
+
+
+class Tapped(Protocol):
+    """Where a capture's tap is set: an edge."""
+
+    @property
+    def tap(self) -> ByteTap | None: ...
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None: ...
+
+
+class TapRelay:
+    """For a master that makes a new edge at every (re)connect: a capture's tap is kept here, set on the edge of
+    the moment and handed to each new one (`relay`); the edge is where the frames pass."""
+
+    _tap: ByteTap | None = None
+
+    def _tapped(self) -> Tapped | None:
+        """The master's edge now (None while down)."""
+        raise NotImplementedError
+
+    @property
+    def tap(self) -> ByteTap | None:
+        """A capture's hook on the bytes (None: no capture runs); kept across reconnects."""
+        return self._tap
+
+    @tap.setter
+    def tap(self, tap: ByteTap | None) -> None:
+        self._tap = tap
+        edge = self._tapped()
+        if edge is not None:
+            edge.tap = tap
+
+    def relay(self, edge: Tapped) -> None:
+        """Hand the tap to a new edge."""
+        if self._tap is not None:
+            edge.tap = self._tap
 """A capture's hook on a byte edge: (sent, bytes) for each frame sent (True) and each piece received (False)."""
 
 
