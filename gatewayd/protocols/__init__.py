@@ -43,28 +43,24 @@ class BusKind:
     parse_device: str | None = None
     render_device: str | None = None
     render_bus: str | None = None
-    doc: str = ""
 
 
 _BUSES = "gatewayd.config.buses"
 BUILTIN: Mapping[str, BusKind] = {k.name: k for k in (
-    BusKind("modbus_tcp", f"{_BUSES}:parse_network", "gatewayd.drivers.mbap:MbapDriver", registers=True,
-            doc="docs/config.md"),
-    BusKind("modbus_rtu", f"{_BUSES}:parse_rtu", "gatewayd.drivers.modbus_rtu:ModbusRtuDriver", registers=True,
-            doc="docs/config.md"),
+    BusKind("modbus_tcp", f"{_BUSES}:parse_network", "gatewayd.drivers.mbap:MbapDriver", registers=True),
+    BusKind("modbus_rtu", f"{_BUSES}:parse_rtu", "gatewayd.drivers.modbus_rtu:ModbusRtuDriver", registers=True),
     BusKind("modbus_rtu_over_tcp", f"{_BUSES}:parse_network",
-            "gatewayd.drivers.modbus_rtu_tcp:ModbusRtuOverTcpDriver", registers=True, doc="docs/config.md"),
-    BusKind("modbus_udp", f"{_BUSES}:parse_network", "gatewayd.drivers.mbap:MbapDriver", registers=True,
-            doc="docs/config.md"),
+            "gatewayd.drivers.modbus_rtu_tcp:ModbusRtuOverTcpDriver", registers=True),
+    BusKind("modbus_udp", f"{_BUSES}:parse_network", "gatewayd.drivers.mbap:MbapDriver", registers=True),
     BusKind("serial", f"{_BUSES}:parse_serial", "gatewayd.drivers.bms:serial_line",
             parse_device="gatewayd.config.serial_devices:parse_serial_device",
-            render_device="gatewayd.config.serial_devices:render_device", doc="docs/devices/bms.md"),
+            render_device="gatewayd.config.serial_devices:render_device"),
     BusKind("canopen", f"{_BUSES}:parse_can", "gatewayd.drivers.cia402:canopen_network",
             parse_device="gatewayd.protocols.cia402:parse_can_device",
-            render_device="gatewayd.protocols.cia402:render_device", doc="docs/devices/canopen.md"),
+            render_device="gatewayd.protocols.cia402:render_device"),
     BusKind("can", f"{_BUSES}:parse_can", "gatewayd.drivers.can_dbc:DbcBus",
             parse_device="gatewayd.protocols.dbc:parse_dbc_device",
-            render_device="gatewayd.protocols.dbc:render_device", doc="docs/devices/can_dbc.md"),
+            render_device="gatewayd.protocols.dbc:render_device"),
 )}
 
 

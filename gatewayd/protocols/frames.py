@@ -50,11 +50,11 @@ from gatewayd.model import (
     String,
     type_name,
 )
+from gatewayd.protocols.bms import COMMON_KEYS
 
 if TYPE_CHECKING:
     from gatewayd.config.protocol_devices import Context
 
-COMMON_KEYS = ("bus", "protocol", "poll", "timeout")
 KEYS = (*COMMON_KEYS, "frame", "request", "segments")
 FRAME_KEYS = ("format", "start", "end", "separator", "checksum", "checksum_separator", "max_length")
 BINARY_KEYS = ("format", "start", "length", "checksum", "checksum_order")
