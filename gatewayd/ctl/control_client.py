@@ -5,7 +5,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-from typing import Any
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar
+
+_T = TypeVar("_T")
 
 RETRY = 0.05  # seconds before connecting again when the daemon's listen queue was full
 
@@ -21,13 +24,17 @@ async def request(path: str, cmd: str, timeout: float = 2.0, **args: Any) -> dic
     resets the connection before the request gets through. That is retried every RETRY s until `timeout`.
     Any reply, an error included, is returned as it came.
     """
+    return await _retrying(path, json.dumps({"cmd": cmd, **args}).encode() + b"\n", timeout, _once)
+
+
+async def _retrying(path: str, line: bytes, timeout: float, send: Callable[[str, bytes], Awaitable[_T]]) -> _T:
+    """`send(path, line)` within `timeout`, connecting again every RETRY s while the daemon's queue is full."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
-    line = json.dumps({"cmd": cmd, **args}).encode() + b"\n"
     while True:
         try:
             async with asyncio.timeout_at(deadline):
-                return await _once(path, line)
+                return await send(path, line)
         except (ConnectionResetError, BrokenPipeError, BlockingIOError) as exc:  # uvloop: EAGAIN on a full queue
             if loop.time() + RETRY >= deadline:
                 raise ControlBusy(f"{path}: the daemon's queue of clients stayed full ({exc})") from exc
@@ -77,17 +84,7 @@ class ReplyStream:
 async def open_stream(path: str, cmd: str, timeout: float = 2.0, **args: Any) -> tuple[dict[str, Any], ReplyStream]:
     """Send one command answered by a stream: its first line (an acknowledgement or an error) within `timeout`,
     and the stream (close it). Raises like `request`."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    line = json.dumps({"cmd": cmd, **args}).encode() + b"\n"
-    while True:
-        try:
-            async with asyncio.timeout_at(deadline):
-                return await _open_stream(path, line)
-        except (ConnectionResetError, BrokenPipeError, BlockingIOError) as exc:
-            if loop.time() + RETRY >= deadline:
-                raise ControlBusy(f"{path}: the daemon's queue of clients stayed full ({exc})") from exc
-        await asyncio.sleep(RETRY)
+    return await _retrying(path, json.dumps({"cmd": cmd, **args}).encode() + b"\n", timeout, _open_stream)
 
 
 async def _open_stream(path: str, line: bytes) -> tuple[dict[str, Any], ReplyStream]:
