@@ -36,7 +36,7 @@ def test_quick_benchmarks_produce_numbers(tmp_path: Path) -> None:
             if stat is None:
                 continue
             assert math.isfinite(stat["median"]), f
-            if f["bench"] != "overhead" or "added" not in f["name"]:  # a difference may be negative on noise
+            if "added" not in f["name"]:  # a difference (overhead's, rtu's idle beyond the silence) may be negative
                 assert stat["median"] > 0, f
     assert "median [min-max]" in proc.stdout  # the table was printed
     assert result["machine"]["nproc"] >= 1
